@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: all setup test check lint typecheck pytest bench soak demo clean
+.PHONY: all setup test check lint typecheck pytest fuzz bench soak demo clean
 
 all: test
 
@@ -30,6 +30,11 @@ pytest: $(STAMP)
 	$(BIN)/pytest $(PYTEST_ARGS)
 
 test: check pytest
+
+# Nightly: the hostile-traffic fuzz suite with many more examples than make test runs.
+FUZZ_EXAMPLES ?= 5000
+fuzz: $(STAMP)
+	FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(BIN)/pytest -m fuzz -p no:cacheprovider tests/fuzz
 
 bench: $(STAMP)
 	@mkdir -p build

@@ -43,7 +43,8 @@ INVERTER_COMMAND = InverterCommand(
     mode=InverterMode.TORQUE,
     enable=True,
     torque_command_nm=123.25,
-    iq_command_a=246.5,
+    iq_command_a=190.0,
+    id_command_a=-120.0,
     motoring_torque_limit_nm=260.0,
     regen_torque_limit_nm=180.0,
 )

@@ -35,12 +35,17 @@ frames of every message.
 Checks on receive, in this order; the first failure is the result:
 
 1. unknown id (also extended ids and error frames: the database has none of those);
-2. DLC: the payload length must be the DBC length;
+2. frame format, then DLC: a CAN FD frame on a classic message is ``FD_FRAME``, a
+   remote frame ``REMOTE_FRAME`` (its own kinds: the sender never sends either, so they
+   were forged or mis-routed, whatever their payload); the payload length must be the
+   DBC length;
 3. CRC: the profile 2 CRC8 for the data ID its counter selects (protected frames);
 4. counter: :class:`Receiver` only. Delta 0 is a repeated frame, a delta above
    ``max_delta_counter`` is a sequence error;
 5. decode by cantools (a failure there is ``MALFORMED``);
-6. SNA: a raw value equal to the signal's VAL_ ``"SNA"`` entry;
+6. SNA: a raw value equal to the signal's VAL_ ``"SNA"`` entry (for a field typed
+   ``float | None`` that is the value ``None``, "not available", and no error;
+   encoding ``None`` sends the SNA value);
 7. range: a raw value whose physical value is outside the DBC ``[min|max]``.
 
 SNA and range are checked on raw integers against bounds computed once from the
@@ -63,6 +68,7 @@ codec's.
 
 from __future__ import annotations
 
+import types
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, is_dataclass
@@ -155,6 +161,7 @@ FRAME_TABLE: Final[Mapping[type[Any], tuple[str, tuple[tuple[str, str], ...]]]] 
         ("enable", "InverterEnable"),
         ("torque_command_nm", "TorqueCommand"),
         ("iq_command_a", "IqCommand"),
+        ("id_command_a", "IdCommand"),
         ("motoring_torque_limit_nm", "MotoringTorqueLimit"),
         ("regen_torque_limit_nm", "RegenTorqueLimit"),
     )),
@@ -232,6 +239,7 @@ class _SignalSpec:
     raw_min: int  # the same range in raw integers
     raw_max: int
     sna_raw: int | None
+    optional: bool  # the field may be None: encoded as, and decoded from, the SNA value
     unit: str
     to_raw: Callable[[float], int | float]  # cantools' numeric_scaled_to_raw of the signal
     members: Mapping[int, IntEnum] | None  # raw value -> enum member (enum fields only)
@@ -270,6 +278,7 @@ class _MessageSpec:
     frame_id: int
     length: int
     cycle_time_ms: int | None
+    fd: bool  # a CAN FD message; every message of the database is classic today
     message: Any  # cantools.database.can.Message (untyped upstream)
     frame_type: type[Any]
     construct: Callable[..., Frame]
@@ -283,6 +292,14 @@ class _MessageSpec:
     big: Any | None  # ... of the big-endian signals; None when the message has none
     plan: tuple[_DecodeStep, ...]  # the signals as flat tuples, for the decode loop
     encode_plan: tuple[_EncodeStep, ...]  # ... and for the encode loop
+
+
+def _optional_of(hint: object) -> tuple[object, bool]:
+    """Split a field type ``T`` or ``T | None`` into (T, whether None is allowed)."""
+    args = typing.get_args(hint)
+    if isinstance(hint, types.UnionType) and len(args) == 2 and type(None) in args:
+        return next(a for a in args if a is not type(None)), True
+    return hint, False
 
 
 def _kind_of(hint: object, where: str) -> tuple[int, type[IntEnum] | None]:
@@ -355,7 +372,8 @@ def _signal_spec(message: Any, path: str, signal_name: str, frame_type: type[Any
     if field not in hints:
         msg = f"{where}: {owner.__name__} has no field {field}"
         raise CodecTableError(msg)
-    kind, enum_type = _kind_of(hints[field], where)
+    hint, optional = _optional_of(hints[field])
+    kind, enum_type = _kind_of(hint, where)
     raw_min, raw_max = _raw_bounds(signal, where)
     if kind == _BOOL and (signal.length != 1 or (raw_min, raw_max) != (0, 1)):
         msg = f"{where}: a bool needs a 1-bit signal with range [0|1]"
@@ -366,6 +384,10 @@ def _signal_spec(message: Any, path: str, signal_name: str, frame_type: type[Any
     if enum_type is not None:
         _check_enum(signal, enum_type, raw_min, raw_max, where)
     _check_fits(signal, raw_min, raw_max, where)
+    sna_raw = _sna_raw(signal)
+    if optional and sna_raw is None:
+        msg = f"{where}: an optional field needs a signal with an SNA value (VAL_ ... \"SNA\")"
+        raise CodecTableError(msg)
     return _SignalSpec(
         signal=signal_name,
         field=field,
@@ -378,7 +400,8 @@ def _signal_spec(message: Any, path: str, signal_name: str, frame_type: type[Any
         maximum=float(signal.maximum),
         raw_min=raw_min,
         raw_max=raw_max,
-        sna_raw=_sna_raw(signal),
+        sna_raw=sna_raw,
+        optional=optional,
         unit=signal.unit or "",
         to_raw=signal.conversion.numeric_scaled_to_raw,
         members=None if enum_type is None else {m.value: m for m in enum_type},
@@ -465,6 +488,7 @@ def _message_spec(db: Any, frame_type: type[Any], name: str,
         frame_id=int(message.frame_id),
         length=int(message.length),
         cycle_time_ms=message.cycle_time,
+        fd=bool(message.is_fd),
         message=message,
         frame_type=frame_type,
         construct=frame_type,
@@ -538,7 +562,7 @@ def _unpack_raw(spec: _MessageSpec, payload: bytes) -> dict[str, int]:
     return raw
 
 
-def _domain_values(spec: _MessageSpec, raw: dict[str, int],
+def _domain_values(spec: _MessageSpec, raw: dict[str, int],  # noqa: PLR0912 - inline per signal
                    stamp: float) -> dict[str, object] | DecodeError:
     """Field values of the frame from its raw signal values, or the SNA or range error."""
     kwargs: dict[str, object] = {}
@@ -548,15 +572,17 @@ def _domain_values(spec: _MessageSpec, raw: dict[str, int],
     # unpacked in the loop header: this loop runs for every signal of every frame.
     for sig, name, field, group, kind, sna, lo, hi, scale, offset, low, high in spec.plan:
         value = raw[name]
+        converted: object
         if value == sna:
-            return DecodeError(spec.name, spec.frame_id, DecodeErrorKind.SNA,
-                               f"raw 0x{value:X} is the SNA value", stamp, name)
-        if not lo <= value <= hi:
+            if not sig.optional:
+                return DecodeError(spec.name, spec.frame_id, DecodeErrorKind.SNA,
+                                   f"raw 0x{value:X} is the SNA value", stamp, name)
+            converted = None  # "not available" is a value of this field
+        elif not lo <= value <= hi:
             if out_of_range is None:
                 out_of_range = sig
             continue
-        converted: object
-        if kind == _FLOAT:
+        elif kind == _FLOAT:
             physical = value * scale + offset
             # In range by the raw check; the clamp removes float round-off only.
             converted = low if physical < low else (high if physical > high else physical)
@@ -626,7 +652,7 @@ class Codec:
         """Tell whether the message carries an E2E profile 2 CRC and counter."""
         return self._spec(frame_type).data_ids is not None
 
-    def encode(self, frame: Frame, counter: int = 0) -> can.Message:
+    def encode(self, frame: Frame, counter: int = 0) -> can.Message:  # noqa: PLR0912 - one inline pass per signal: runs for every frame sent
         """Encode ``frame`` with alive counter ``counter`` (0..15) into a standard-id frame.
 
         Protected messages get their profile 2 CRC. Raises :class:`EncodeError` for a
@@ -637,6 +663,12 @@ class Codec:
         for sig, name, field, group, is_float, low, high, to_raw in spec.encode_plan:
             value = getattr(getattr(frame, group) if group is not None else frame, field)
             number: float
+            if value is None:
+                if not sig.optional:
+                    raise EncodeError(spec.name, name, value, "None for a required field")
+                assert sig.sna_raw is not None  # checked at construction
+                raw[name] = sig.sna_raw  # not available
+                continue
             if is_float:
                 number = float(value)
             elif isinstance(value, int):
@@ -676,7 +708,7 @@ class Codec:
         )
 
     def _check(self, msg: can.Message) -> _Checked | DecodeError:
-        """Id, DLC and CRC checks: everything that needs no receiver state."""
+        """Id, frame format, DLC and CRC checks: everything that needs no receiver state."""
         stamp = msg.timestamp
         spec = None if msg.is_extended_id or msg.is_error_frame else self._by_id.get(
             msg.arbitration_id)
@@ -686,11 +718,15 @@ class Codec:
             detail = f"{kind} 0x{msg.arbitration_id:X} is not a frame of the database"
             return DecodeError(None, msg.arbitration_id, DecodeErrorKind.UNKNOWN_ID, detail,
                                stamp)
+        fd = msg.is_fd and not spec.fd
+        if fd or msg.is_remote_frame:
+            reject, what = ((DecodeErrorKind.FD_FRAME, "FD frame") if fd
+                            else (DecodeErrorKind.REMOTE_FRAME, "remote frame"))
+            detail = f"{what} with DLC {msg.dlc} on classic message {spec.name}"
+            return DecodeError(spec.name, spec.frame_id, reject, detail, stamp)
         payload = bytes(msg.data)
         if len(payload) != spec.length or msg.dlc != spec.length:
-            remote = " (remote frame)" if msg.is_remote_frame else ""
-            detail = (f"DLC {msg.dlc} with {len(payload)} data bytes{remote}, "
-                      f"expected {spec.length}")
+            detail = f"DLC {msg.dlc} with {len(payload)} data bytes, expected {spec.length}"
             return DecodeError(spec.name, spec.frame_id, DecodeErrorKind.DLC, detail, stamp)
         data_ids = spec.data_ids
         if data_ids is None:

@@ -9,9 +9,14 @@ every field has a documented default, so an empty file is a valid configuration.
 from __future__ import annotations
 
 import difflib
+import errno
 import ipaddress
 import math
+import os
 import re
+import reprlib
+import stat
+import sys
 import tomllib
 import typing
 from pathlib import Path
@@ -30,6 +35,41 @@ MAX_NETDEV_NAME_CHARS = 15
 MAX_PROBLEMS_SHOWN = 20
 # A bad value is shown up to this many characters (a whole table would fill the screen).
 MAX_VALUE_CHARS = 60
+# Largest configuration file read, bytes: the example with every option is about 8 kB and
+# a map of a thousand rows about 100 kB. Reading stops here, so a wrong path (/dev/zero,
+# a log, a disk image) cannot fill the memory.
+MAX_CONFIG_FILE_BYTES = 1024 * 1024
+# Deepest nesting of tables and arrays read, levels: the deepest field
+# (speed_torque_map.points[i].speed_rpm) is inside 4. Deeper data is never valid, and the
+# bound keeps validation and the error message away from the interpreter's recursion limit.
+MAX_NESTING_LEVELS = 8
+# TOML integers are 64-bit signed (TOML 1.0); tomllib reads any size, and a number of
+# thousands of digits cannot even be printed in the error message.
+TOML_INT_MIN = -(2**63)
+TOML_INT_MAX = 2**63 - 1
+# Largest torque (Nm) motor.peak_current_a may give with motor.torque_constant_nm_per_a,
+# eq. (13): ten times the largest road-vehicle traction motors (about 1,000 Nm). Above it
+# the constants are a unit mistake, and the product stays far from float overflow (1e308
+# A times 1e308 Nm/A is inf, and every torque is below inf).
+MAX_CURRENT_LIMIT_TORQUE_NM = 10_000.0
+# Largest peak power (kW, motor and battery): ten times the largest road-vehicle traction
+# drives (about 1 MW). Above it the value is a unit mistake (W for kW), and the power
+# checks (kW * 1e3 * tolerance) stay finite.
+MAX_POWER_KW = 10_000.0
+# Amplitude-invariant dq (gateway.core.motor_equations): P = 3/2 (v_d i_d + v_q i_q), so
+# T = K_t i_q and the back-EMF power 3/2 K_b w i_q balance when K_t = 3/2 K_b.
+DQ_TORQUE_PER_BACK_EMF = 1.5
+# How far K_t may be from 1.5 K_b, percent of K_t: the two are measured by different tests
+# (torque per ampere on a dynamometer, open-circuit back-EMF) and magnet temperature and
+# saturation move them by one or two percent; a wrong convention or unit is 18 % or more.
+POWER_BALANCE_TOLERANCE_PCT = 3.0
+# Largest DC-link voltage (V) a traction drive has: 800 V systems reach about 1,000 V;
+# above it the value is a unit mistake (mV).
+MAX_DC_VOLTAGE_V = 2000.0
+# Speeds checked between two map rows for field-weakening feasibility: the table is
+# interpolated linearly, and a chord of the constant-power hyperbola lies above it, so the
+# middle of a segment can be out of reach while both rows are not.
+MAP_CHECK_POINTS_PER_SEGMENT = 8
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
@@ -97,31 +137,54 @@ class CanConfig(_Frozen):
 
 
 class MotorConfig(_Frozen):
-    """Traction motor and transmission constants, eqs. (12)-(14) of the paper."""
+    """Traction motor and transmission constants, eqs. (12)-(14) of the paper.
+
+    dq quantities are amplitude-invariant (phase peak values, P = 3/2 (v_d i_d + v_q i_q);
+    see :mod:`gateway.core.motor_equations`), so the power balance is K_t = 1.5 K_b.
+    """
 
     torque_constant_nm_per_a: PositiveFloat = Field(
-        0.65, description="K_t in T_m = K_t * i_q, eq. (13)")
+        0.65, description="K_t in T_m = K_t * i_q, eq. (13); amplitude-invariant dq: "
+        "K_t = 1.5 p psi_m = 1.5 * back_emf_v_s_per_rad (estimate: 260 Nm at 400 A of the "
+        "420 A peak)")
     q_resistance_ohm: PositiveFloat = Field(
-        0.018, description="R_q, q-axis resistance in eq. (12)")
+        0.018, description="R_q, phase resistance in eq. (12) (both axes)")
     q_inductance_h: PositiveFloat = Field(
-        0.00012, description="L_q, q-axis inductance in eq. (12)")
+        0.00021, description="L_q, q-axis inductance in eq. (12) (estimate: see "
+        "d_inductance_h)")
+    d_inductance_h: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = Field(
+        0.00021, description="L_d, d-axis inductance of the field weakening, v_q = R i_q + "
+        "w_e L_d i_d + K_b w_m (estimate: surface magnets, L_d = L_q, so T_m = K_t i_q holds "
+        "with field weakening; the value lets the 100 kW map be delivered down to "
+        "dc_voltage_min_v within peak_current_a)")
+    pole_pairs: Annotated[int, Field(ge=1, le=32)] = Field(
+        4, description="p, electrical per mechanical speed w_e = p w_m (estimate: 8 poles, "
+        "usual for traction PMSMs of 12,000 rpm)")
     back_emf_v_s_per_rad: PositiveFloat = Field(
-        0.26, description="K_b, back-EMF constant in eq. (12)")
+        0.4333, description="K_b in eq. (12): peak phase back-EMF per mechanical rad/s "
+        "(p psi_m); must be torque_constant_nm_per_a / 1.5 within "
+        f"{POWER_BALANCE_TOLERANCE_PCT:g} % (power balance)")
     reduction_ratio: PositiveFloat = Field(
         9.6, description="k, motor to wheel speed ratio in T_d = T_m * eta_t * k, eq. (14)")
     transmission_efficiency: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
         0.95, description="eta_t in eq. (14), 0 < eta_t <= 1")
     rated_current_a: PositiveFloat = Field(
-        220.0, description="continuous q-axis current")
+        220.0, description="continuous phase current amplitude sqrt(i_d^2 + i_q^2)")
     peak_current_a: PositiveFloat = Field(
-        420.0, description="largest q-axis current the inverter may be asked for; "
-        "must not be below rated_current_a")
-    peak_power_kw: PositiveFloat = Field(
+        420.0, description="largest phase current amplitude sqrt(i_d^2 + i_q^2) the "
+        "inverter may be asked for (the current circle); must not be below rated_current_a")
+    peak_power_kw: Annotated[float, Field(gt=0.0, le=MAX_POWER_KW, allow_inf_nan=False)] = Field(
         100.0, description="peak mechanical power; every map row must stay within it "
         "(plus speed_torque_map.power_tolerance_pct)")
     voltage_utilisation: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
-        0.577, description="share of the DC-link voltage available as q-axis voltage "
-        "(space-vector modulation gives 1/sqrt(3))")
+        0.577, description="largest dq voltage amplitude sqrt(v_d^2 + v_q^2) per DC-link "
+        "volt (space-vector modulation gives 1/sqrt(3) in amplitude-invariant dq)")
+    dc_voltage_min_v: Annotated[float, Field(gt=0.0, le=MAX_DC_VOLTAGE_V,
+                                             allow_inf_nan=False)] = Field(
+        330.0, description="lowest DC-link voltage the speed-torque map must hold at: "
+        "every map torque must be reachable there within the voltage and current limits, "
+        "with field weakening; also the voltage the i_d command assumes while no "
+        "INV_Electrical is known (estimate: the 350 V nominal battery low and under load)")
 
     @model_validator(mode="after")
     def _peak_not_below_rated(self) -> Self:
@@ -129,6 +192,33 @@ class MotorConfig(_Frozen):
             raise FieldCheckError(
                 "peak_current_a", self.peak_current_a,
                 f"must not be below rated_current_a ({self.rated_current_a})")
+        return self
+
+    @model_validator(mode="after")
+    def _current_limit_torque_bounded(self) -> Self:
+        # Checked as a product: each factor alone may be finite while K_t * I_peak is inf,
+        # and an inf limit would let every map row through.
+        torque_nm = self.torque_constant_nm_per_a * self.peak_current_a
+        if not torque_nm <= MAX_CURRENT_LIMIT_TORQUE_NM:
+            raise FieldCheckError(
+                "peak_current_a", self.peak_current_a,
+                f"with torque_constant_nm_per_a = {self.torque_constant_nm_per_a:g} it gives "
+                f"{torque_nm:g} Nm (eq. 13), above the {MAX_CURRENT_LIMIT_TORQUE_NM:g} Nm "
+                "any traction motor reaches (a unit mistake?)")
+        return self
+
+    @model_validator(mode="after")
+    def _power_balance(self) -> Self:
+        kt, kb = self.torque_constant_nm_per_a, self.back_emf_v_s_per_rad
+        balanced_kb = kt / DQ_TORQUE_PER_BACK_EMF
+        off_pct = 100.0 * abs(kt - DQ_TORQUE_PER_BACK_EMF * kb) / kt
+        if not off_pct <= POWER_BALANCE_TOLERANCE_PCT:
+            raise FieldCheckError(
+                "back_emf_v_s_per_rad", kb,
+                f"breaks the power balance with torque_constant_nm_per_a = {kt:g}: "
+                f"amplitude-invariant dq needs K_t = {DQ_TORQUE_PER_BACK_EMF:g} K_b "
+                f"(K_b = {balanced_kb:.4g} V·s/rad for this K_t), off by {off_pct:.1f} % "
+                f"(tolerance {POWER_BALANCE_TOLERANCE_PCT:g} %)")
         return self
 
 
@@ -177,7 +267,8 @@ class SpeedTorqueMapConfig(_Frozen):
         DEFAULT_POWER_TOLERANCE_PCT,
         description="how far a row may exceed motor.peak_power_kw and the torque of "
         "motor.peak_current_a (rounded published curves)")
-    battery_charge_power_max_kw: PositiveFloat = Field(
+    battery_charge_power_max_kw: Annotated[
+        float, Field(gt=0.0, le=MAX_POWER_KW, allow_inf_nan=False)] = Field(
         50.0, description="regeneration is also limited to this charge power")
     regen_fade_start_rpm: NonNegativeFloat = Field(
         600.0, description="below this speed regeneration fades linearly towards zero "
@@ -218,13 +309,16 @@ class AdaptationConfig(_Frozen):
     """How ESP percent requests become motor torque."""
 
     reference: Literal["available", "fixed"] = Field(
-        "available",
+        "fixed",
         description="what the ESP's percentages refer to (and what is advertised back): "
-        "available = the map's motoring torque at the present speed; fixed = "
-        "fixed_reference_torque_nm")
+        "fixed = fixed_reference_torque_nm, a constant as production ESPs normalise to "
+        "(VW's normalisation torque, BMW's standard torque); available = the map's "
+        "motoring torque at the present speed. Either way a request is converted with the "
+        "reference last sent to the ESP")
     fixed_reference_torque_nm: PositiveFloat = Field(
         260.0, description="reference torque with reference = fixed (what the "
-        "predecessor's engine advertised)")
+        "predecessor's engine advertised); 10..1000 Nm on the 0.5 Nm grid of the "
+        "ReferenceTorque signal, checked whichever reference is chosen")
     mode: Literal["mimic", "direct"] = Field(
         "mimic",
         description="mimic = slow path through a first-order lag like an engine's air path; "
@@ -239,15 +333,35 @@ class AdaptationConfig(_Frozen):
         30.0, description="largest positive torque an MSR request may ask for (overrun drag "
         "compensation only)")
 
+    @field_validator("fixed_reference_torque_nm")
+    @classmethod
+    def _reference_fits_the_signal(cls, torque_nm: float) -> float:
+        # The signal's range and grid live with the conversions; gateway.core imports this
+        # module, so it is imported when the first file is checked.
+        from gateway.core import percent  # noqa: PLC0415
+
+        signal = (f"the ReferenceTorque signal carries {percent.REFERENCE_FLOOR_NM:g}.."
+                  f"{percent.REFERENCE_MAX_NM:g} Nm in {percent.REFERENCE_BIT_NM:g} Nm steps")
+        if torque_nm > percent.REFERENCE_MAX_NM:
+            msg = f"above the {percent.REFERENCE_MAX_NM:g} Nm maximum: {signal}"
+            raise ValueError(msg)
+        if torque_nm < percent.REFERENCE_FLOOR_NM:
+            msg = (f"below the {percent.REFERENCE_FLOOR_NM:g} Nm floor (the gateway would "
+                   f"advertise {percent.REFERENCE_FLOOR_NM:g} Nm instead): {signal}")
+            raise ValueError(msg)
+        if not (torque_nm / percent.REFERENCE_BIT_NM).is_integer():
+            msg = (f"not on the {percent.REFERENCE_BIT_NM:g} Nm grid (the gateway would "
+                   f"advertise {percent.quantise_reference_nm(torque_nm):g} Nm instead): "
+                   f"{signal}")
+            raise ValueError(msg)
+        return torque_nm
+
 
 class SupervisionConfig(_Frozen):
     """Receive supervision: timeouts, E2E error bounds, recovery rules."""
 
     esp_timeout_cycles: Annotated[int, Field(ge=1, le=50)] = Field(
         3, description="ESP frames (10 ms cycle) missed before the ESP counts as lost")
-    ack_clear_delay_s: Annotated[float, Field(gt=0.0, le=5.0)] = Field(
-        0.5, description="the acknowledge is kept this long after the ESP frames stop, as "
-        "production engine ECUs do")
     vcu_timeout_cycles: Annotated[int, Field(ge=1, le=50)] = Field(
         5, description="VCU frames (10 ms cycle) missed before the VCU counts as lost")
     inverter_timeout_cycles: Annotated[int, Field(ge=1, le=50)] = Field(
@@ -270,6 +384,11 @@ class MonitorConfig(_Frozen):
         "much")
     debounce_s: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
         0.02, description="for this long before the monitor clamps and latches a fault")
+    inverter_response_time_s: Annotated[float, Field(gt=0.0, le=0.5)] = Field(
+        0.03, description="time the inverter takes from receiving a torque command to "
+        "reporting the torque (current loop and its own INV_Status scheduling); with one "
+        "INV_Status cycle it is the window in which the actual torque may still follow "
+        "an earlier, higher permissible torque")
 
 
 class MqttConfig(_Frozen):
@@ -347,22 +466,105 @@ class GatewayConfig(_Frozen):
                         f"+ {stm.power_tolerance_pct:g} %")
         return self
 
+    @model_validator(mode="after")
+    def _map_deliverable(self) -> Self:
+        """Every map torque is reachable at motor.dc_voltage_min_v, with field weakening.
+
+        The rows and points between them (the table is interpolated) are checked with the
+        core's own equations, so the check judges the map as the gateway will run it.
+        """
+        # Imported here: the core imports this module, so a module-level import would be
+        # circular; by the time a configuration is validated both are loaded.
+        from gateway.core.motor_equations import DqMotor  # noqa: PLC0415
+
+        stm = self.speed_torque_map
+        mo = self.motor
+        margin = 1.0 + stm.power_tolerance_pct / 100.0
+        dq = DqMotor.from_config(mo)
+        dq.peak_current_a *= margin  # the same rounding allowance as _map_within_motor
+        points = stm.points
+        steps = MAP_CHECK_POINTS_PER_SEGMENT
+        for i, p in enumerate(points):
+            following = points[i + 1] if i + 1 < len(points) else None
+            for k in range(steps if following is not None else 1):
+                if following is None or k == 0:
+                    speed, motoring, regen = p.speed_rpm, p.motoring_torque_nm, p.regen_torque_nm
+                else:
+                    f = k / steps
+                    speed = p.speed_rpm + f * (following.speed_rpm - p.speed_rpm)
+                    motoring = p.motoring_torque_nm + f * (
+                        following.motoring_torque_nm - p.motoring_torque_nm)
+                    regen = p.regen_torque_nm + f * (following.regen_torque_nm - p.regen_torque_nm)
+                ellipse = dq.at(speed, mo.dc_voltage_min_v)
+                for name, torque, sign in (("motoring_torque_nm", motoring, 1.0),
+                                           ("regen_torque_nm", regen, -1.0)):
+                    iq = sign * torque / mo.torque_constant_nm_per_a
+                    id_a, required_v, feasible = ellipse.solve(iq)
+                    if feasible:
+                        continue
+                    kind = "motoring" if sign > 0 else "regenerative"
+                    at = f"{kind} {torque:.4g} Nm at {speed:.5g} rpm" + (
+                        "" if k == 0 else f" (interpolated between rows {i} and {i + 1})")
+                    raise FieldCheckError(
+                        f"speed_torque_map.points[{i}].{name}", p.motoring_torque_nm
+                        if sign > 0 else p.regen_torque_nm,
+                        f"{at} is out of the motor's reach at motor.dc_voltage_min_v "
+                        f"= {mo.dc_voltage_min_v:g} V: i_q = {abs(iq):.0f} A with the most "
+                        f"field weakening the current circle allows (i_d = {id_a:.0f} A, "
+                        f"motor.peak_current_a = {mo.peak_current_a:g} A + "
+                        f"{stm.power_tolerance_pct:g} %) needs {required_v:.0f} V, above the "
+                        f"{ellipse.available_v:.0f} V of motor.voltage_utilisation x "
+                        "dc_voltage_min_v")
+        return self
+
 
 class ConfigError(Exception):
     """A configuration file that cannot be used; the message is meant for the user."""
 
     def __init__(self, path: Path, problems: list[str]) -> None:
         self.path = path
-        self.problems = problems
+        # A newline or terminal escape from the file (a key, a parser message) would split
+        # a problem over lines or rewrite the screen: each problem is one printable line.
+        self.problems = [_printable(p) for p in problems]
         super().__init__(self.render())
 
     def render(self) -> str:
         """One screen of text: the file and each problem on its own line."""
-        lines = [f"config error in {self.path}:"]
+        lines = [f"config error in {_printable(str(self.path))}:"]
         lines.extend(f"  {p}" for p in self.problems[:MAX_PROBLEMS_SHOWN])
         if len(self.problems) > MAX_PROBLEMS_SHOWN:
             lines.append(f"  ... and {len(self.problems) - MAX_PROBLEMS_SHOWN} more")
         return "\n".join(lines)
+
+
+# TOML's short escapes; every other unprintable character is written as \uXXXX.
+_SHORT_ESCAPES = {"\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def _escaped(char: str) -> str:
+    code = ord(char)
+    return _SHORT_ESCAPES.get(char) or (f"\\u{code:04X}" if code <= 0xFFFF
+                                        else f"\\U{code:08X}")
+
+
+def _printable(text: str) -> str:
+    """``text`` with every unprintable character (controls, line and bidi marks) escaped."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else _escaped(c) for c in text)
+
+
+def _key(name: str) -> str:
+    """Write a key as TOML does: bare when it can be, else quoted with escapes; shortened."""
+    short = name if len(name) <= MAX_VALUE_CHARS else name[: MAX_VALUE_CHARS - 3]
+    if _BARE_KEY.fullmatch(short):
+        text = short
+    else:
+        text = '"' + "".join(
+            "\\" + c if c in '"\\' else c if c.isprintable() else _escaped(c)
+            for c in short) + '"'
+    return text if short is name else text + "..."
 
 
 def _field_path(loc: tuple[int | str, ...]) -> str:
@@ -371,7 +573,7 @@ def _field_path(loc: tuple[int | str, ...]) -> str:
         if isinstance(part, int):
             out += f"[{part}]"
         else:
-            out += f".{part}" if out else part
+            out += f".{_key(part)}" if out else _key(part)
     return out
 
 
@@ -381,8 +583,21 @@ def _join(base: str, rel: str) -> str:
     return base + rel if rel.startswith("[") else f"{base}.{rel}"
 
 
+def _bounded_repr() -> reprlib.Repr:
+    # repr() of a whole table would build it all only to cut it; reprlib stops early, and
+    # its level bound also holds for data nested too deep to be valid.
+    shortened = reprlib.Repr()
+    shortened.maxlevel = 3
+    shortened.maxdict = shortened.maxlist = shortened.maxtuple = 4
+    shortened.maxstring = shortened.maxlong = shortened.maxother = MAX_VALUE_CHARS
+    return shortened
+
+
+_REPR = _bounded_repr()
+
+
 def _shown(value: object) -> str:
-    text = repr(value)
+    text = _REPR.repr(value)
     return text if len(text) <= MAX_VALUE_CHARS else text[: MAX_VALUE_CHARS - 3] + "..."
 
 
@@ -446,6 +661,11 @@ def _describe(errors: list[Any]) -> list[str]:
             reason = str(err["msg"]).removeprefix("Value error, ")
             if err["type"] == "model_type":
                 reason = "should be a table"
+            elif err["type"] == "tuple_type":  # the map's rows: TOML has no tuples
+                reason = "should be an array of tables"
+            elif isinstance(err.get("input"), float) and math.isnan(err["input"]):
+                # NaN fails every bound; "should be less than 100" would mislead.
+                reason = "Input should be a finite number"
             elif err["type"] == "too_short" and isinstance(err.get("input"), list):
                 ctx = err.get("ctx", {})
                 reason = (f"the table needs at least {ctx.get('min_length')} rows, "
@@ -456,28 +676,141 @@ def _describe(errors: list[Any]) -> list[str]:
     return problems
 
 
+def _structure_problem(data: dict[str, Any]) -> str | None:
+    """Find the first value nested too deep, or integer outside TOML's range (a problem line)."""
+    # Iterative on purpose: a recursive walk would hit the recursion limit it guards.
+    todo: list[tuple[tuple[int | str, ...], object]] = [((), data)]
+    while todo:
+        loc, value = todo.pop()
+        children: list[tuple[int | str, object]]
+        if isinstance(value, dict):
+            children = list(value.items())
+        elif isinstance(value, list):
+            children = list(enumerate(value))
+        else:
+            if (isinstance(value, int) and not isinstance(value, bool)
+                    and not TOML_INT_MIN <= value <= TOML_INT_MAX):
+                return (f"{_field_path(loc)} = (an integer of {value.bit_length()} bits): "
+                        "outside the 64-bit range of TOML integers")
+            continue
+        if len(loc) >= MAX_NESTING_LEVELS:
+            return (f"{_field_path(loc)} = {_shown(value)}: tables and arrays nested more "
+                    f"than {MAX_NESTING_LEVELS} levels deep (no field is deeper than 4)")
+        todo.extend(((*loc, key), child) for key, child in reversed(children))
+    return None
+
+
 def parse_config(data: dict[str, Any], path: Path) -> GatewayConfig:
     """Validate already-parsed TOML data; raise :class:`ConfigError` naming each bad field."""
+    problem = _structure_problem(data)
+    if problem is not None:
+        raise ConfigError(path, [problem])
     try:
         return GatewayConfig.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(path, _describe(exc.errors())) from None
 
 
+def _os_reason(exc: OSError | ValueError) -> str:
+    if isinstance(exc, ValueError):  # os.stat's answer to a NUL in the path
+        return "the path contains a NUL character"
+    if exc.errno == errno.ELOOP:
+        return "too many levels of symbolic links (a symlink loop?)"
+    return (exc.strerror or str(exc)).lower()
+
+
+def _not_regular(mode: int) -> str | None:
+    """Say what a non-regular file is, for the message; None for a regular file."""
+    if stat.S_ISREG(mode):
+        return None
+    kinds = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+             (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+             (stat.S_ISSOCK, "a socket"))
+    kind = next((name for test, name in kinds if test(mode)), "a special file")
+    return f"not a regular file but {kind}"
+
+
+def _too_big(size: str) -> str:
+    return (f"the file is {size} bytes, above the {MAX_CONFIG_FILE_BYTES} bytes a "
+            "configuration file may have (is this the right file?)")
+
+
+def _read_bounded(path: Path) -> bytes:
+    """Read the regular file at ``path``: at most MAX_CONFIG_FILE_BYTES bytes."""
+    try:
+        # Checked before opening: opening some devices acts (a tape rewinds, a watchdog arms).
+        kind = _not_regular(path.stat().st_mode)
+        if kind is not None:
+            raise ConfigError(path, [kind])
+        # Non-blocking: if a FIFO took the file's place since the check, open() returns at
+        # once instead of waiting for a writer, and fstat() below refuses it.
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise ConfigError(path, ["file not found"]) from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(path, [f"cannot read file: {_os_reason(exc)}"]) from None
+    try:
+        st = os.fstat(fd)
+        kind = _not_regular(st.st_mode)
+        if kind is not None:
+            raise ConfigError(path, [kind])
+        if st.st_size > MAX_CONFIG_FILE_BYTES:
+            raise ConfigError(path, [_too_big(str(st.st_size))])
+        chunks: list[bytes] = []
+        total = 0
+        # The size may be wrong (a file growing, /proc): reading stops one byte past the bound.
+        while total <= MAX_CONFIG_FILE_BYTES:
+            chunk = os.read(fd, MAX_CONFIG_FILE_BYTES + 1 - total)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total += len(chunk)
+    except OSError as exc:
+        raise ConfigError(path, [f"cannot read file: {_os_reason(exc)}"]) from None
+    finally:
+        os.close(fd)
+    if total > MAX_CONFIG_FILE_BYTES:
+        raise ConfigError(path, [_too_big(f"more than {MAX_CONFIG_FILE_BYTES}")])
+    return b"".join(chunks)
+
+
+def _decode(raw: bytes, path: Path) -> str:
+    """Decode the file as UTF-8; a BOM or bytes that are not UTF-8 are refused with their place."""
+    if raw.startswith(b"\xef\xbb\xbf"):
+        raise ConfigError(path, [("the file starts with a byte order mark (BOM), which "
+                                  "TOML does not allow: save it as UTF-8 without BOM")])
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        column = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
+        hint = " (UTF-16?)" if raw[:2] in {b"\xff\xfe", b"\xfe\xff"} else ""
+        raise ConfigError(path, [(
+            f"not UTF-8 text{hint}: byte 0x{raw[exc.start]:02x} at line {line}, byte "
+            f"{column} (a TOML file is UTF-8)")]) from None
+
+
 def load_config(path: Path) -> GatewayConfig:
     """Load and validate a TOML configuration file.
 
-    Raises :class:`ConfigError` for a missing or unreadable file, a TOML syntax error
-    (with its line and column) and every invalid field.
+    Raises :class:`ConfigError` for a missing or unreadable file, anything that is not a
+    regular file, a file above MAX_CONFIG_FILE_BYTES, text that is not UTF-8, a TOML
+    syntax error (with its line and column), data nested deeper than any field, and every
+    invalid field.
     """
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(path, ["file not found"]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(path, [f"cannot read file: {exc}"]) from None
+    text = _decode(_read_bounded(path), path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, [f"TOML syntax error: {exc}"]) from None
+    except RecursionError:
+        # tomllib parses arrays and inline tables recursively.
+        raise ConfigError(path, [(
+            "cannot read the TOML: arrays or inline tables nested too deep (no field is "
+            f"deeper than 4 levels, more than {MAX_NESTING_LEVELS} are refused)")]) from None
+    except ValueError:
+        # int() refuses more than sys.get_int_max_str_digits() decimal digits.
+        raise ConfigError(path, [(
+            f"cannot read the TOML: a number of more than {sys.get_int_max_str_digits()} "
+            "digits (TOML integers are 64-bit)")]) from None
     return parse_config(data, path)

@@ -19,6 +19,8 @@ class DecodeErrorKind(Enum):
     """Why a received frame was rejected."""
 
     UNKNOWN_ID = "unknown frame id"
+    FD_FRAME = "CAN FD frame on a classic CAN message"
+    REMOTE_FRAME = "remote frame (no data) on a data message"
     DLC = "wrong DLC"
     CRC = "CRC mismatch"
     COUNTER = "alive counter out of sequence"

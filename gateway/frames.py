@@ -56,7 +56,14 @@ class GatewayState(IntEnum):
 
 @dataclass(frozen=True, slots=True)
 class AsrRequest:
-    """ESP -> GW ``ASR``: the engine torque intervention request."""
+    """ESP -> GW ``ASR``: the engine torque intervention request.
+
+    Torque percentages are oriented (positive = the selected drive direction).
+    ``msr_torque_pct`` is the MSR floor, -100..100 %: negative is the deepest
+    regeneration the ESP allows (a partial regen limit), 0 % no regeneration, positive
+    a small drive torque (drag compensation). It is meaningful only while
+    ``msr_request`` is set.
+    """
 
     asr_request: bool
     msr_request: bool
@@ -68,13 +75,18 @@ class AsrRequest:
 
 @dataclass(frozen=True, slots=True)
 class TorqueFeedback:
-    """GW -> ESP ``GW_TorqueFeedback``: what an engine ECU reports each cycle."""
+    """GW -> ESP ``GW_TorqueFeedback``: what an engine ECU reports each cycle.
+
+    ``None`` is a value the gateway does not know, sent as the signal's SNA value: the
+    actual torque while the inverter's status is not valid, the driver demand while
+    the VCU's is not.
+    """
 
     asr_ack: bool
     msr_ack: bool
     intervention_state: InterventionState
-    actual_torque_pct: float
-    driver_demand_pct: float
+    actual_torque_pct: float | None
+    driver_demand_pct: float | None
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,12 +150,17 @@ class VcuDemand:
 
 @dataclass(frozen=True, slots=True)
 class InverterCommand:
-    """GW -> INV ``GW_InverterCommand``: torque and q-current command with limits."""
+    """GW -> INV ``GW_InverterCommand``: torque and dq current command with limits.
+
+    ``id_command_a`` is the field-weakening d-axis current (A, <= 0) the gateway's voltage
+    check found for the command; currents are amplitude-invariant dq values.
+    """
 
     mode: InverterMode
     enable: bool
     torque_command_nm: float
     iq_command_a: float
+    id_command_a: float
     motoring_torque_limit_nm: float
     regen_torque_limit_nm: float
 

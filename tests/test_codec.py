@@ -55,8 +55,8 @@ ASR = AsrRequest(
 VCU = VcuDemand(drive_direction=DriveDirection.REVERSE, brake_pedal_pressed=True,
                 driver_torque_demand_nm=-80.25, accelerator_pedal_pct=12.5)
 INV_CMD = InverterCommand(mode=InverterMode.TORQUE, enable=True, torque_command_nm=120.5,
-                          iq_command_a=-250.5, motoring_torque_limit_nm=260.0,
-                          regen_torque_limit_nm=150.25)
+                          iq_command_a=-250.0, id_command_a=-173.0,
+                          motoring_torque_limit_nm=260.0, regen_torque_limit_nm=150.0)
 DIAG = GatewayDiagnostics(state=GatewayState.DEGRADED,
                           faults=GatewayFaults(vcu_lost=True, monitor_trip=True,
                                                voltage_limited=True),
@@ -91,8 +91,8 @@ EXAMPLES: list[tuple[Frame, dict[str, float]]] = [
      {"DriveDirection": 2, "BrakePedalPressed": 1, "DriverTorqueDemand": -80.25,
       "AcceleratorPedal": 12.5}),
     (INV_CMD,
-     {"InverterMode": 1, "InverterEnable": 1, "TorqueCommand": 120.5, "IqCommand": -250.5,
-      "MotoringTorqueLimit": 260.0, "RegenTorqueLimit": 150.25}),
+     {"InverterMode": 1, "InverterEnable": 1, "TorqueCommand": 120.5, "IqCommand": -250.0,
+      "IdCommand": -173.0, "MotoringTorqueLimit": 260.0, "RegenTorqueLimit": 150.0}),
     (InverterStatus(state=InverterState.RUNNING, motor_speed_rpm=-1234.0,
                     actual_torque_nm=99.75, iq_actual_a=201.5, fault_code=17),
      {"InverterState": 2, "MotorSpeed": -1234, "ActualTorque": 99.75, "IqActual": 201.5,
@@ -163,12 +163,40 @@ def test_wrong_dlc_is_rejected() -> None:
     assert "DLC 7" in err.detail
 
 
-def test_remote_frame_is_a_dlc_error() -> None:
-    """A remote frame on a known id carries no payload and is rejected, not decoded."""
+def test_remote_frame_is_rejected_with_its_own_kind() -> None:
+    """A remote frame on a known id is REMOTE_FRAME, naming the message, not a DLC error."""
     msg = can.Message(arbitration_id=ASR_ID, is_extended_id=False, is_remote_frame=True, dlc=8)
     err = error_of(CODEC.decode(msg))
-    assert err.kind is DecodeErrorKind.DLC
-    assert "remote" in err.detail
+    assert (err.kind, err.message_name, err.frame_id) == (DecodeErrorKind.REMOTE_FRAME, "ASR",
+                                                          ASR_ID)
+    assert "remote frame with DLC 8 on classic message ASR" in err.detail
+
+
+@pytest.mark.parametrize("bitrate_switch", [False, True])
+def test_fd_frame_on_a_classic_message_is_rejected(bitrate_switch: bool) -> None:
+    """An FD frame with a valid classic payload, CRC and counter is FD_FRAME, not decoded."""
+    msg = asr_at(4)
+    msg.is_fd = True
+    msg.bitrate_switch = bitrate_switch
+    err = error_of(CODEC.decode(msg))
+    assert (err.kind, err.message_name, err.frame_id) == (DecodeErrorKind.FD_FRAME, "ASR", ASR_ID)
+    assert "FD frame with DLC 8 on classic message ASR" in err.detail
+
+
+@pytest.mark.parametrize("kind", ["fd", "remote"])
+def test_fd_and_remote_frames_do_not_touch_the_counter_state(kind: str) -> None:
+    """The forged frame carries the next counter; the genuine frame with it still passes."""
+    rx = Receiver(CODEC)
+    decoded_of(rx.receive(asr_at(3)))
+    forged = asr_at(4)
+    if kind == "fd":
+        forged.is_fd = True
+    else:
+        forged = can.Message(arbitration_id=ASR_ID, is_extended_id=False, is_remote_frame=True,
+                             dlc=8)
+    assert error_of(rx.receive(forged)).kind in {DecodeErrorKind.FD_FRAME,
+                                                 DecodeErrorKind.REMOTE_FRAME}
+    assert decoded_of(rx.receive(asr_at(4))).counter == 4
 
 
 def test_bad_crc_is_rejected() -> None:
@@ -280,10 +308,38 @@ def test_enum_sna_is_rejected() -> None:
 
 def test_out_of_range_value_is_rejected() -> None:
     """A raw value whose physical value exceeds the DBC max is a RANGE error with the value."""
-    err = error_of(CODEC.decode(tampered(asr_at(2), MSR_Torque=300)))  # 117.19 %
-    assert (err.kind, err.signal) == (DecodeErrorKind.RANGE, "MSR_Torque")
+    err = error_of(CODEC.decode(tampered(asr_at(2), TorqueReductSlow=300)))  # 117.19 %
+    assert (err.kind, err.signal) == (DecodeErrorKind.RANGE, "TorqueReductSlow")
     assert "117.188 %" in err.detail
     assert "[0, 100] %" in err.detail
+
+
+@pytest.mark.parametrize(("raw", "shown"), [(800, "112.5 %"), (255, "-100.391 %"), (0, "-200 %")])
+def test_msr_torque_outside_plus_minus_100_pct_is_rejected(raw: int, shown: str) -> None:
+    """MSR_Torque is signed -100..100 %: raw values beyond either end are RANGE errors."""
+    err = error_of(CODEC.decode(tampered(asr_at(2), MSR_Torque=raw)))
+    assert (err.kind, err.signal) == (DecodeErrorKind.RANGE, "MSR_Torque")
+    assert shown in err.detail
+    assert "[-100, 100] %" in err.detail
+
+
+@pytest.mark.parametrize("pct", [-100.0, -54.296875, -0.390625, 0.0, 29.296875, 100.0])
+def test_negative_msr_floor_round_trips_with_a_valid_crc(pct: float) -> None:
+    """A partial regen limit (negative MSR_Torque) encodes as cantools does, CRC included."""
+    frame = dataclasses.replace(ASR, asr_request=False, msr_request=True, msr_torque_pct=pct)
+    msg = CODEC.encode(frame, 6)
+    message = DB.get_message_by_name("ASR")
+    values = {"ASR_Counter": 6, "ASR_CRC": 0, "ASR_Request": 0, "MSR_Request": 1,
+              "ESP_InterventionActive": 1, "TorqueReductionFast": 50.0,
+              "TorqueReductSlow": 75.0, "MSR_Torque": pct}
+    reference = apply_profile2_crc(message.encode(values, strict=True), data_ids("ASR")[6])
+    assert reference is not None
+    assert bytes(msg.data) == bytes(reference)
+    assert check_profile2_crc(bytes(msg.data), data_ids("ASR")[6])
+    assert message.decode(bytes(msg.data))["MSR_Torque"] == pct
+    got = decoded_of(CODEC.decode(msg)).frame
+    assert isinstance(got, AsrRequest)
+    assert got.msr_torque_pct == pct
 
 
 def test_enum_value_outside_range_is_rejected() -> None:
@@ -294,7 +350,7 @@ def test_enum_value_outside_range_is_rejected() -> None:
 
 def test_sna_is_reported_before_range() -> None:
     """With a range error in one signal and SNA in a later one, SNA wins (check order)."""
-    msg = tampered(asr_at(2), TorqueReductionFast=300, MSR_Torque=0x1FF)
+    msg = tampered(asr_at(2), TorqueReductionFast=300, MSR_Torque=0x3FF)
     err = error_of(CODEC.decode(msg))
     assert (err.kind, err.signal) == (DecodeErrorKind.SNA, "MSR_Torque")
 
@@ -334,7 +390,7 @@ def test_decode_is_stateless_and_keeps_timestamp() -> None:
     first, second = decoded_of(CODEC.decode(msg)), decoded_of(CODEC.decode(msg))
     assert first == second
     assert first.timestamp_s == 12.345
-    assert error_of(CODEC.decode(tampered(msg, MSR_Torque=0x1FF))).timestamp_s == 12.345
+    assert error_of(CODEC.decode(tampered(msg, MSR_Torque=0x3FF))).timestamp_s == 12.345
 
 
 def test_transmitter_counts_and_wraps_per_message() -> None:
@@ -375,6 +431,24 @@ def test_encode_nan_raises() -> None:
     frame = dataclasses.replace(INV_CMD, torque_command_nm=math.nan)
     with pytest.raises(EncodeError, match="TorqueCommand"):
         CODEC.encode(frame)
+
+
+@pytest.mark.parametrize("id_a", [-500.0, -239.0, -1.0, 0.0])
+def test_field_weakening_current_round_trips_with_a_valid_crc(id_a: float) -> None:
+    """IdCommand carries i_d over its whole range (-500..0 A) beside the other signals."""
+    frame = dataclasses.replace(INV_CMD, id_command_a=id_a)
+    msg = CODEC.encode(frame, 11)
+    assert check_profile2_crc(bytes(msg.data), data_ids("GW_InverterCommand")[11])
+    assert DB.get_message_by_name("GW_InverterCommand").decode(bytes(msg.data))[
+        "IdCommand"] == id_a
+    assert decoded_of(CODEC.decode(msg)).frame == frame
+
+
+@pytest.mark.parametrize("id_a", [1.0, -501.0])
+def test_field_weakening_current_outside_its_range_is_refused(id_a: float) -> None:
+    """A positive i_d (it would strengthen the field) or one beyond -500 A is not encoded."""
+    with pytest.raises(EncodeError, match="IdCommand"):
+        CODEC.encode(dataclasses.replace(INV_CMD, id_command_a=id_a))
 
 
 def test_encode_refuses_a_float_for_an_int_field() -> None:

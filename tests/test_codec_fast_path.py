@@ -105,7 +105,9 @@ def _check_against_cantools(message: Any, payload: bytes, result: object) -> str
         group, _, field = path.rpartition(".")
         got = values[group][field] if group else values[field]
         signal = message.get_signal_by_name(name)
-        if isinstance(got, float):
+        if got is None:  # an optional field: "not available" is the SNA raw value
+            assert raw[name] == _choice_raw(signal, "SNA")
+        elif isinstance(got, float):
             assert got == pytest.approx(scaled[name], abs=1e-9)
             assert signal.minimum <= got <= signal.maximum
         else:

@@ -42,7 +42,7 @@ def endpoint() -> tuple[str, int]:
 
 def _command(torque_nm: float) -> InverterCommand:
     return InverterCommand(mode=InverterMode.TORQUE, enable=True, torque_command_nm=torque_nm,
-                           iq_command_a=0.0, motoring_torque_limit_nm=260.0,
+                           iq_command_a=0.0, id_command_a=0.0, motoring_torque_limit_nm=260.0,
                            regen_torque_limit_nm=100.0)
 
 

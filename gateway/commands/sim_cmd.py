@@ -39,7 +39,7 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
                    help="road friction: one value for every wheel, or left,right "
                         "(default: the scenario's, e.g. 0.2 or 0.8,0.2)")
     p.add_argument("--speed-kph", type=float, default=None,
-                   help="entry speed (sis, swd, dlc) or end speed of a launch (km/h)")
+                   help="entry speed (sis, swd, dlc, msr-low-mu) or end speed of a launch (km/h)")
     p.add_argument("--amplitude", type=float, default=None,
                    help="swd: steering amplitude as a multiple of A (default 6.5)")
     p.add_argument("--a-deg", type=float, default=None,

@@ -7,12 +7,17 @@ All torques are oriented (positive = the selected drive direction), in Nm::
                     direct: slow_lag = slow
     limit           min(fast, slow_lag)                     while ASR is honoured
     ceiling         = limit while ASR is honoured; afterwards it rises from the
-                    torque in effect at the recovery rate until it reaches the
-                    demand (no step back up)
+                    torque in effect at the recovery rate until it reaches
+                    max(demand, floor), not ended at the envelope (no step back
+                    up, also not when a derating is lifted)
     floor           MSR torque while MSR is honoured; afterwards it falls from the
                     torque in effect at the recovery rate until it reaches the
                     demand (regen comes back smoothly)
     target          clip(min(max(demand, floor), ceiling), -brake, drive)
+                    = max(min(demand, ceiling), min(floor, ceiling)): the MSR floor
+                    acts below a recovering ASR ceiling and never lifts it, so the
+                    command rises at most at the recovery rate after an ASR cut,
+                    whatever MSR asks meanwhile
     command         target, unless a fault ramp or a slew is in force:
       to zero       the command moves toward 0 by at most the zero-ramp rate x dt
                     (a target nearer to 0 is taken at once);
@@ -26,7 +31,11 @@ gateway itself withheld comes back as a ramp, never a step, for drive torque and
 for regeneration alike.
 
 The slow path starts, when ASR begins, at the torque then in effect (not below 0: an
-ASR target is never a braking request), like an engine's air path. The lag uses the
+ASR target is never a braking request), like an engine's air path. When ASR ends the
+lag state is kept for one slow-path time constant: an intervention that restarts within
+it continues from that state (or from the torque in effect, if lower), so toggling the
+request on and off, as a replay of captured frames would, cannot keep the slow path
+from settling. The lag uses the
 actual ``dt`` of each step, so the filter is exact for any call pattern.
 """
 
@@ -78,10 +87,14 @@ class AdaptationState(NamedTuple):
     """What the step remembers and returns (oriented Nm): the command and the limits in force."""
 
     command_nm: float
-    slow_lag_nm: float  # NaN while ASR is not honoured
+    slow_lag_nm: float  # NaN while ASR is not honoured and its hold has run out
     ceiling_nm: float  # +inf when no ASR limit or recovery ramp is in force
     floor_nm: float  # -inf when no MSR floor or its ramp-down is in force
     slewing: bool  # the command may move by at most the recovery rate per step
+    # After ASR ends the slow-path state is kept this long (s): an intervention that
+    # restarts within it continues the lag instead of starting again from the torque in
+    # effect (a request toggled on and off each frame would otherwise never settle).
+    lag_hold_s: float = 0.0
 
 
 # At start the command is 0 and any torque comes as a ramp from there.
@@ -99,21 +112,26 @@ def adapt(p: AdaptationParams, x: AdaptationInputs, s: AdaptationState) -> Adapt
     docstring for the equations.
     """
     rise = p.recovery_rate_nm_per_s * x.dt_s
-    demand, drive = x.demand_nm, x.drive_max_nm
+    demand = x.demand_nm
     if x.asr_active:
         lag, ceiling = _asr_limit(p, x, s)
         floor = -INF  # a reduction request overrides a fading MSR floor
+        hold = p.slow_tau_s
     else:
-        lag = NAN
-        ceiling = _recovering_ceiling(s.ceiling_nm, s.command_nm, rise,
-                                      demand if demand < drive else drive)
+        hold = s.lag_hold_s - x.dt_s
+        lag = s.slow_lag_nm if hold > 0.0 else NAN
         if x.msr_active:
             floor = x.msr_nm
-            ceiling = INF  # an increase request overrides a recovering ASR ceiling
         else:
             lowest = -x.brake_max_nm
             floor = _fading_floor(s.floor_nm, s.command_nm, rise,
                                   demand if demand > lowest else lowest)
+        # The ceiling keeps recovering whatever MSR asks, until it reaches what the driver
+        # and MSR ask for: an MSR floor that replaced it (or one above the demand it
+        # reached) would step the torque up in one cycle, and the wheel spins again. Not
+        # ended at the envelope either: a derating lifted a moment later would be a step.
+        ceiling = _recovering_ceiling(s.ceiling_nm, s.command_nm, rise,
+                                      demand if demand > floor else floor)
     # Conditional expressions instead of min()/max(): this runs every cycle and the
     # builtins cost ten times as much.
     target = x.demand_nm if x.demand_nm > floor else floor
@@ -121,7 +139,8 @@ def adapt(p: AdaptationParams, x: AdaptationInputs, s: AdaptationState) -> Adapt
     target = target if target < x.drive_max_nm else x.drive_max_nm
     target = target if target > -x.brake_max_nm else -x.brake_max_nm
     command, slewing = _fault_ramp(p, x, s, rise, target)
-    return AdaptationState(command, lag, ceiling, floor, slewing)
+    return AdaptationState(command, lag, ceiling, floor, slewing,
+                           hold if hold > 0.0 else 0.0)
 
 
 def _asr_limit(p: AdaptationParams, x: AdaptationInputs,
@@ -130,7 +149,10 @@ def _asr_limit(p: AdaptationParams, x: AdaptationInputs,
     if not p.mimic:
         return NAN, (x.fast_nm if x.fast_nm < x.slow_nm else x.slow_nm)
     lag = s.slow_lag_nm
-    if math.isnan(lag):  # ASR starts now: the air path starts at the torque in effect
+    # ASR starts now: the air path starts at the torque in effect. A restart within the
+    # hold (the last step was not ASR: its hold has begun to run down) continues from
+    # the kept state, but never above the torque in effect.
+    if math.isnan(lag) or (s.lag_hold_s < p.slow_tau_s and lag > s.command_nm):
         lag = s.command_nm if s.command_nm > 0.0 else 0.0
     lag += (x.slow_nm - lag) * (1.0 - math.exp(-x.dt_s / p.slow_tau_s))
     return lag, (x.fast_nm if x.fast_nm < lag else lag)

@@ -17,7 +17,11 @@ from enum import StrEnum
 
 from gateway.core.clock import MAX_CONTROL_STEP_S
 from gateway.core.monitor import POWER_STAGE_OFF_AFTER_S
-from gateway.core.supervision import ERROR_WINDOW_FRAMES
+from gateway.core.supervision import (
+    ERROR_WINDOW_FRAMES,
+    RATE_JITTER_CYCLES,
+    RATE_WINDOWS_CYCLES,
+)
 from gateway.frames import GatewayState
 
 
@@ -59,6 +63,11 @@ class FaultRow:
 _W = ERROR_WINDOW_FRAMES
 _DEG = GatewayState.DEGRADED
 _FLT = GatewayState.FAULT
+# A flood (the arrival-rate check of the receive supervision), as the conditions say it.
+_FLOOD = "more frames than the sender sends (" + " or ".join(
+    f"more than {k + RATE_JITTER_CYCLES} within {k} of its cycles"
+    for k in RATE_WINDOWS_CYCLES) + ", at the receive times)"
+_IN_TIME = "spread over their cycle times (a burst does not count)"
 
 FAULT_TABLE: tuple[FaultRow, ...] = (
     FaultRow(
@@ -68,25 +77,31 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
         "stop honouring ASR/MSR; the torque ceiling ramps from the held limit (or the lower "
         "torque in effect) to the driver demand at recovery_rate_nm_per_s, an MSR floor ramps "
         "down at the same rate; "
-        "ASR_Ack/MSR_Ack stay set only while that ramp still acts and at most "
-        "ack_clear_delay_s after the last accepted frame; intervention state then NONE",
-        "recovery_good_frames accepted ASR frames in a row",
+        "ASR_Ack/MSR_Ack clear at once (the request is no longer executed); intervention "
+        "state NONE",
+        f"recovery_good_frames accepted ASR frames in a row, {_IN_TIME}",
         gateway_state=_DEG, honour_esp=False),
     FaultRow(
         FaultId.ESP_REQUEST_INVALID, "esp_request_invalid",
-        "ASR frame with an SNA or out-of-range value, or ASR_Request and MSR_Request both set",
+        "ASR frame with an SNA or out-of-range value, or ASR_Request and MSR_Request both "
+        f"set; or a flood of ASR frames: {_FLOOD}",
         "discard the frame and count it (RxErrorCount, error window); the last accepted "
-        "request stays in force only until its freshness runs out",
-        f"no implausible frame among the last {_W} ASR frames",
+        "request stays in force only until its freshness runs out. In a flood the request "
+        "in force only tightens: it is the most restrictive of itself and every frame of the "
+        "flood (the lower torque, ASR over no ASR), so a replay cannot cancel a reduction; "
+        "the excess frames count in RxErrorCount, not towards error_bound",
+        f"no implausible frame among the last {_W} ASR frames (a flood's excess frames are "
+        "implausible; its hold ends after recovery_good_frames frames in a row at the ESP's "
+        f"rate, {_IN_TIME})",
         gateway_state=_DEG),
     FaultRow(
         FaultId.VCU_LOST, "vcu_lost",
         "no accepted VCU_Demand for more than vcu_timeout_cycles (+ half a cycle), or past "
-        "the error bound",
+        f"the error bound, or {_FLOOD}",
         "driver demand ramps from its last value to 0 at vcu_loss_ramp_nm_per_s; ASR/MSR "
         "still honoured",
-        "recovery_good_frames accepted frames in a row; the command then moves to the new "
-        "demand at recovery_rate_nm_per_s (no step)",
+        f"recovery_good_frames accepted frames in a row, {_IN_TIME}; the command then moves "
+        "to the new demand at recovery_rate_nm_per_s (no step)",
         gateway_state=_DEG, demand_to_zero=True),
     FaultRow(
         FaultId.VCU_INVALID, "vcu_invalid",
@@ -98,13 +113,13 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
     FaultRow(
         FaultId.INVERTER_LOST, "inverter_lost",
         "no accepted INV_Status for more than inverter_timeout_cycles (+ half a cycle), or "
-        "past the error bound (also at start-up until it is valid)",
+        f"past the error bound, or {_FLOOD} (also at start-up until it is valid)",
         "intervention impossible: state FAULT, acks 0; without speed and actual torque "
         "neither the envelope nor the monitor can be trusted, so the command ramps to 0 at "
         "vcu_loss_ramp_nm_per_s (last known speed for the envelope), then the inverter is "
         "set to standby with the power stage disabled",
-        "recovery_good_frames accepted frames in a row; power stage enabled again, the "
-        "command rises from 0 at recovery_rate_nm_per_s",
+        f"recovery_good_frames accepted frames in a row, {_IN_TIME}; power stage enabled "
+        "again, the command rises from 0 at recovery_rate_nm_per_s",
         gateway_state=_FLT, intervention_possible=False, drive_to_zero=True),
     FaultRow(
         FaultId.INVERTER_REPORTED, "inverter_reported",
@@ -121,11 +136,11 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
     FaultRow(
         FaultId.INVERTER_ELECTRICAL_LOST, "inverter_invalid",
         "no accepted INV_Electrical for more than inverter_timeout_cycles (+ half a "
-        "cycle), or past the error bound",
+        f"cycle), or past the error bound, or {_FLOOD}",
         "keep the last derating (100 % before the first frame: the inverter enforces its "
         "own thermal limits, the gateway's derating only keeps the advertised limits "
         "honest); the voltage check (12) is skipped",
-        "recovery_good_frames accepted frames in a row",
+        f"recovery_good_frames accepted frames in a row, {_IN_TIME}",
         gateway_state=_DEG),
     FaultRow(
         FaultId.MONITOR_TRIP, "monitor_trip",
@@ -138,17 +153,18 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
         gateway_state=_FLT, intervention_possible=False),
     FaultRow(
         FaultId.VOLTAGE_LIMITED, "voltage_limited",
-        "steady-state (12): |R_q i_q + K_b w_m| > voltage_utilisation * V_dc for the "
-        "commanded q-current (field weakening is out of scope)",
-        "report only: fault bit set; while an ASR/MSR request is honoured the request is "
-        "not realised, so the intervention state is LIMITED after the debounce (without a "
-        "request it stays NONE: cruising above the base speed is normal driving); the "
-        "inverter applies its own voltage limit",
+        "steady-state (12) with field weakening: no d-axis current inside the current "
+        "circle (i_d <= 0, |i| <= peak_current_a) keeps the voltage of the commanded "
+        "q-current within voltage_utilisation * V_dc",
+        "report only: fault bit set; the intervention state follows the torque miss alone "
+        "(LIMITED only when the actual torque misses the request, whatever the voltage "
+        "check predicts); the inverter applies its own voltage limit",
         "as soon as the check passes",
         gateway_state=GatewayState.NORMAL),
     FaultRow(
         FaultId.E2E_ERROR, None,
-        "frame rejected for CRC, alive counter (jump or repeat), DLC or undecodable content",
+        "frame rejected for CRC, alive counter (jump or repeat), DLC, a CAN FD or remote "
+        "frame on a classic message, or undecodable content",
         "discard the frame and count it (RxErrorCount, error window); past error_bound in "
         "the window the sender counts as lost (its *_lost row)",
         "as the sender's *_lost row", per_frame=True),

@@ -47,10 +47,9 @@ from gateway.core.clock import ClockAnomaly, CoreClock
 from gateway.core.events import CoreEvent, EventKind
 from gateway.core.fault_table import FAULT_BIT, FaultId
 from gateway.core.monitor import TorqueMonitor
-from gateway.core.motor_equations import QVoltage, current_limit_torque_nm
+from gateway.core.motor_equations import DqMotor, FieldWeakening, current_limit_torque_nm
 from gateway.core.percent import (
     REFERENCE_FLOOR_NM,
-    REFERENCE_MAX_NM,
     nm_to_report_pct,
     pct_to_nm,
     quantise_reference_nm,
@@ -84,7 +83,8 @@ from gateway.frames import (
 ZERO_TORQUE_NM: float = 0.25
 # DBC ranges of GW_InverterCommand: the codec refuses values outside them.
 TORQUE_COMMAND_MAX_NM: float = 500.0
-IQ_COMMAND_MAX_A: float = 1000.0
+IQ_COMMAND_MAX_A: float = 500.0
+ID_COMMAND_MIN_A: float = -500.0  # IdCommand is field weakening only: -500..0 A
 TORQUE_LIMIT_MAX_NM: float = 500.0
 # Before the first INV_Electrical frame: not derated (the inverter enforces its own limits).
 DERATE_UNKNOWN_PCT: float = 100.0
@@ -120,20 +120,25 @@ _advance_machine = intervention.advance
 class CoreDiagnostics(NamedTuple):
     """Values behind the frames, for logs, telemetry and tests.
 
-    ``reference_torque_nm``: the advertised reference; ``driver_demand_nm``: the demand in
+    ``reference_torque_nm``: the advertised reference; ``request_reference_nm``: the one
+    the ESP's request was converted with (the last sent); ``driver_demand_nm``: the demand in
     effect (physical, after a VCU-loss ramp); ``asr_limit_nm``: the ASR ceiling in force
     (oriented, inf when none); ``msr_floor_nm``: the MSR floor in force (oriented, -inf
-    when none); ``permissible_nm``: the monitor's bound (oriented, without tolerance);
-    ``voltage_required_v``/``voltage_available_v``: the check (12), available NaN while the
-    DC voltage is unknown; ``rx_error_count``: rejected frames since start (saturating);
+    when none); ``permissible_nm`` / ``lowest_permissible_nm``: the monitor's upper and
+    lower bound (oriented, without tolerance);
+    ``voltage_required_v``/``voltage_available_v``: the dq voltage amplitude (12) the
+    command needs with its field-weakening i_d, and u V_dc (NaN while the DC voltage is
+    unknown); ``rx_error_count``: rejected frames since start (saturating);
     ``time_s``: the core's internal time.
     """
 
     reference_torque_nm: float
+    request_reference_nm: float
     driver_demand_nm: float
     asr_limit_nm: float
     msr_floor_nm: float
     permissible_nm: float
+    lowest_permissible_nm: float
     voltage_required_v: float
     voltage_available_v: float
     rx_error_count: int
@@ -186,10 +191,16 @@ def _new_core_output(  # noqa: PLR0917 - CoreOutput's fields, in its order
 
 
 def _clip(value: float, bound: float) -> float:
-    """Clip to [-bound, bound] (conditional expressions: cheaper than min/max)."""
+    """Clip to [-bound, bound] (conditional expressions: cheaper than min/max); NaN -> 0.
+
+    A NaN must never reach the inverter as the negative bound (full regeneration): no
+    valid input produces one, but if a defect did, 0 Nm is the safe value.
+    """
     if value > bound:
         return bound
-    return value if value > -bound else -bound
+    if value > -bound:
+        return value
+    return -bound if value <= -bound else 0.0
 
 
 def _cycle_times(cycle_times_s: Mapping[str, float] | None) -> dict[str, float]:
@@ -213,35 +224,31 @@ class GatewayCore:
     """
 
     __slots__ = (
-        "_ack_delay", "_adapt", "_asr_ack", "_channels", "_clock", "_clock_odd", "_command",
-        "_command_in", "_current_limit", "_demand", "_enabled", "_env", "_env_derate",
-        "_env_reverse", "_env_speed", "_episode", "_faults_cache", "_feedback", "_feedback_in",
-        "_feedback_key", "_fixed_ref", "_full_nm", "_initialised", "_kt", "_limits",
-        "_limits_in", "_limits_key", "_machine", "_map", "_mask", "_monitor", "_msr_ack",
-        "_msr_cap", "_params", "_pending", "_ref", "_reverse", "_shutdown", "_state",
-        "_stopped", "_sup", "_vcu_fall", "_vcu_was_valid", "_vq_kb_per_rpm", "_vq_r", "_vq_u",
+        "_adapt", "_channels", "_clock", "_clock_odd", "_command", "_command_in",
+        "_current_limit", "_demand", "_enabled", "_env", "_env_derate", "_env_reverse",
+        "_env_speed", "_episode", "_faults_cache", "_feedback", "_feedback_in", "_feedback_key",
+        "_fixed_ref", "_full_nm", "_fw", "_initialised", "_kt", "_limits", "_limits_in",
+        "_limits_key", "_machine", "_map", "_mask", "_monitor", "_msr_cap", "_params",
+        "_pending", "_ref", "_ref_sent", "_ref_sent_speed", "_reverse", "_shutdown", "_state",
+        "_stopped", "_sup", "_vcu_fall", "_vcu_was_valid",
     )
 
     def __init__(self, cfg: GatewayConfig, cycle_times_s: Mapping[str, float] | None = None,
                  *, adaptation_step: AdaptationStep = adapt) -> None:
         a = cfg.adaptation
-        if a.reference == "fixed" and a.fixed_reference_torque_nm > REFERENCE_MAX_NM:
-            msg = (f"adaptation.fixed_reference_torque_nm = {a.fixed_reference_torque_nm} Nm "
-                   f"is above the {REFERENCE_MAX_NM:g} Nm the ReferenceTorque signal carries")
-            raise ValueError(msg)
         self._fixed_ref = a.fixed_reference_torque_nm if a.reference == "fixed" else None
         self._msr_cap = a.msr_max_positive_torque_nm
-        self._ack_delay = cfg.supervision.ack_clear_delay_s
         self._vcu_fall = cfg.supervision.vcu_loss_ramp_nm_per_s
         self._map = SpeedTorqueMap(cfg.speed_torque_map)
         self._params = AdaptationParams.from_config(cfg)
         self._adapt = adaptation_step
         self._current_limit = current_limit_torque_nm(cfg.motor)
         self._kt = cfg.motor.torque_constant_nm_per_a
-        volts = QVoltage(cfg.motor)
-        self._vq_r, self._vq_kb_per_rpm, self._vq_u = (
-            volts.r_ohm, volts.kb_v_per_rpm, volts.utilisation)
-        self._sup = Supervision(cfg.supervision, _cycle_times(cycle_times_s))
+        # The voltage ellipse (12) of the last speed and DC voltage seen; while the DC voltage
+        # is unknown i_d is computed for the lowest one the map must hold at.
+        self._fw = FieldWeakening(DqMotor.from_config(cfg.motor), cfg.motor.dc_voltage_min_v)
+        cycle_times = _cycle_times(cycle_times_s)
+        self._sup = Supervision(cfg.supervision, cycle_times)
         sup = self._sup
         self._channels = (sup.asr, sup.vcu, sup.inv, sup.elec)
         # The envelope and reference of the last speed, derating and direction seen.
@@ -251,7 +258,12 @@ class GatewayCore:
         self._env = Envelope(0.0, 0.0, 0.0)
         self._ref = REFERENCE_FLOOR_NM
         self._full_nm = pct_to_nm(100.0, self._ref)  # 100 % of the reference (no request)
-        self._monitor = TorqueMonitor(cfg)
+        # The reference in the last GW_TorqueLimits (tick outputs) and the speed it was
+        # computed at: the ESP's percentages refer to it, not to a newer one.
+        self._ref_sent = quantise_reference_nm(self._fixed_ref if self._fixed_ref is not None
+                                               else REFERENCE_FLOOR_NM)
+        self._ref_sent_speed = 0.0
+        self._monitor = TorqueMonitor(cfg, cycle_times[INV_STATUS])
         self._clock = CoreClock()
         self._state = INITIAL_STATE
         self._machine = intervention.INITIAL
@@ -261,8 +273,6 @@ class GatewayCore:
         self._vcu_was_valid = False
         self._initialised = False
         self._enabled = False
-        self._asr_ack = False
-        self._msr_ack = False
         self._episode: tuple[str, float, float] | None = None  # kind, start s, peak Nm
         self._mask = 0
         self._faults_cache: dict[int, GatewayFaults] = {}
@@ -272,7 +282,7 @@ class GatewayCore:
         self._feedback_key: tuple[object, ...] = ()
         self._feedback = TorqueFeedback(asr_ack=False, msr_ack=False,
                                         intervention_state=InterventionState.FAULT,
-                                        actual_torque_pct=0.0, driver_demand_pct=0.0)
+                                        actual_torque_pct=None, driver_demand_pct=None)
         self._limits_key: tuple[float, ...] = ()
         self._limits = TorqueLimits(0.0, 0.0, 0.0)
         # The inputs each frame was last built from: unchanged inputs, same frame.
@@ -280,8 +290,8 @@ class GatewayCore:
         self._limits_in: tuple[float, ...] = ()
         self._command_in: tuple[object, ...] = ()
         self._command = InverterCommand(_STANDBY_MODE, enable=False, torque_command_nm=0.0,
-                                        iq_command_a=0.0, motoring_torque_limit_nm=0.0,
-                                        regen_torque_limit_nm=0.0)
+                                        iq_command_a=0.0, id_command_a=0.0,
+                                        motoring_torque_limit_nm=0.0, regen_torque_limit_nm=0.0)
 
     # ----------------------------------------------------------------- entry points
 
@@ -290,13 +300,13 @@ class GatewayCore:
         self._advance(now_s)
         self._sup.record(result, self._clock.t_s)
         if isinstance(result, Decoded) and result.message_name in EVENT_PATH_MESSAGES:
-            return self._cycle(now_s)
+            return self._cycle(now_s, cyclic=False)
         return None
 
     def tick(self, now_s: float) -> CoreOutput:
         """Cyclic step (every 10 ms): timeouts, ramps, lag filter, monitor, feedback."""
         self._advance(now_s)
-        return self._cycle(now_s)
+        return self._cycle(now_s, cyclic=True)
 
     def shutdown(self, now_s: float) -> CoreOutput:
         """Graceful stop: ramp the command to 0, tell the ESP intervention is unavailable.
@@ -308,7 +318,7 @@ class GatewayCore:
             self._shutdown = True
             self._pending.append(CoreEvent(EventKind.SHUTDOWN_STARTED, now_s, "shutdown"))
         self._advance(now_s)
-        return self._cycle(now_s)
+        return self._cycle(now_s, cyclic=True)
 
     # ----------------------------------------------------------------- the cycle
 
@@ -324,7 +334,7 @@ class GatewayCore:
                                            detail=f"now_s = {now_s!r}"))
         self._clock_odd = True
 
-    def _cycle(self, now_s: float) -> CoreOutput:  # noqa: PLR0912, PLR0915 - one pass, in order
+    def _cycle(self, now_s: float, *, cyclic: bool) -> CoreOutput:  # noqa: PLR0912, PLR0915 - one pass, in order
         sup = self._sup
         clock = self._clock
         t = clock.t_s
@@ -398,6 +408,10 @@ class GatewayCore:
         shutdown = self._shutdown
         to_zero = reaction.drive_to_zero or shutdown or not initialised
         req = asr_ch.frame
+        # The ESP computed its percentages from the reference it last received: convert
+        # with that one. A newer one (available reference, the speed moved since) would
+        # turn the same percentage into another torque than the ESP asked for.
+        req_ref = self._ref_sent
         # A request is applied whenever it is fresh and the drive is on, even after a monitor
         # trip (a reduction is always safe, the monitor bounds an MSR increase); it is only
         # acknowledged while intervention is possible.
@@ -405,9 +419,9 @@ class GatewayCore:
                    else None)
         if request is not None:
             asr_on, msr_on = request.asr_request, request.msr_request
-            fast_nm = pct_to_nm(request.torque_reduction_fast_pct, ref)
-            slow_nm = pct_to_nm(request.torque_reduct_slow_pct, ref)
-            msr_nm = pct_to_nm(request.msr_torque_pct, ref)
+            fast_nm = pct_to_nm(request.torque_reduction_fast_pct, req_ref)
+            slow_nm = pct_to_nm(request.torque_reduct_slow_pct, req_ref)
+            msr_nm = pct_to_nm(request.msr_torque_pct, req_ref)
         else:
             asr_on = msr_on = False
             fast_nm = slow_nm = msr_nm = self._full_nm
@@ -422,18 +436,25 @@ class GatewayCore:
             self._enabled = True
         elif abs(command_nm) <= ZERO_TORQUE_NM:
             self._enabled = False
+        inv_lost = inv_ch.lost
         checked = monitor.step(t, dt_ctrl, vcu=vcu if vcu_valid else None, request=request,
-                               speed_rpm=speed, actual_nm=None if inv_ch.lost else actual,
-                               command_nm=sign * command_nm)
+                               speed_rpm=self._ref_sent_speed,
+                               actual_nm=None if inv_lost else actual,
+                               command_nm=sign * command_nm, actual_rx_s=inv_ch.last_good_s)
         enabled = self._enabled and not monitor.power_stage_off
         command = checked if enabled else 0.0
         iq = command / self._kt
 
-        # (12) as QVoltage computes it, inline: V_q = R_q i_q + K_b w_m against u V_dc.
-        required_v = self._vq_r * iq + self._vq_kb_per_rpm * speed
+        # (12) with field weakening: the smallest |i_d| inside the current circle that meets
+        # the voltage ellipse (cached per speed, DC voltage and q-current; while the DC
+        # voltage is unknown, at motor.dc_voltage_min_v).
+        fw = self._fw
+        id_a, required_v, feasible = fw.solve(iq, speed, dc_v)
+        if not enabled:
+            id_a = 0.0  # power stage off: no current to weaken the field with
         if dc_v is not None:
-            available_v = self._vq_u * dc_v
-            voltage_limited = not -available_v <= required_v <= available_v
+            available_v = fw.ellipse.available_v
+            voltage_limited = not feasible
         else:
             available_v = math.nan
             voltage_limited = False
@@ -444,14 +465,12 @@ class GatewayCore:
         final = _aggregate_mask(mask)
         possible = final.intervention_possible and not shutdown and initialised
 
-        # Acknowledges: honoured now, or held while a stale request's ramp still acts.
+        # Acknowledges: the request was received fresh and valid *and* is executed now.
+        # A lost ESP's request is not executed (its ceiling recovers), so no ack is held
+        # for it: the ESP must know at once that the torque path no longer follows it.
         ceiling, floor = state.ceiling_nm, state.floor_nm
-        if asr_ch.lost and t - asr_ch.last_good_s <= self._ack_delay:  # held
-            asr_ack = possible and (asr_on or (self._asr_ack and ceiling < INF))
-            msr_ack = possible and (msr_on or (self._msr_ack and floor > -INF))
-        else:
-            asr_ack = possible and asr_on
-            msr_ack = possible and msr_on
+        asr_ack = possible and asr_on
+        msr_ack = possible and msr_on
 
         actual_o = sign * actual
         command_o = sign * command
@@ -461,14 +480,13 @@ class GatewayCore:
             miss_nm = floor - actual_o
         else:
             miss_nm = -INF
-        # The voltage check only says the ESP's request is not realised while one is
-        # honoured: without a request (highway cruising above the base speed) the
-        # inverter's field weakening is its own business and only the fault bit says so.
-        voltage_miss = voltage_limited and (asr_ack or msr_ack)
+        # LIMITED means the motor does not follow the request: decided from the torque miss
+        # alone. The voltage check predicts a miss but is no miss itself (its model may be
+        # conservative, the inverter has its own field weakening): it stays the
+        # voltage_limited fault bit, and a voltage shortfall that costs torque shows here.
         previous = self._machine
         machine = _advance_machine(previous, dt, not possible, asr_ack, msr_ack,
-                                   voltage_miss or miss_nm > _MISS_NM,
-                                   not voltage_miss and miss_nm <= _WITHIN_NM)
+                                   miss_nm > _MISS_NM, miss_nm <= _WITHIN_NM)
 
         events = self._pending
         if events:
@@ -489,7 +507,6 @@ class GatewayCore:
             events = events or []
             self._track_episode(events, now_s, t, asr_ack=asr_ack, msr_ack=msr_ack,
                                 command_o=command_o)
-        self._asr_ack, self._msr_ack = asr_ack, msr_ack
         if monitor.newly_tripped:
             events = events or []
             events.append(CoreEvent(EventKind.MONITOR_TRIP, now_s, monitor.reason,
@@ -526,11 +543,16 @@ class GatewayCore:
 
         # Frames are immutable: an unchanged one is reused, and the percentages are only
         # converted again when their inputs changed.
-        feedback_in = (asr_ack, msr_ack, machine.state, actual_o, demand, ref)
+        # What the gateway does not know goes out as SNA (None), never as the last value
+        # seen: the actual torque while INV_Status is not valid, the driver's demand while
+        # VCU_Demand is not (the demand in effect then is the gateway's own ramp).
+        feedback_in = (asr_ack, msr_ack, machine.state, actual_o, demand, ref, inv_lost,
+                       vcu_valid)
         if feedback_in != self._feedback_in:
             self._feedback_in = feedback_in
-            feedback = (asr_ack, msr_ack, machine.state, nm_to_report_pct(actual_o, ref),
-                        nm_to_report_pct(demand, ref))
+            feedback = (asr_ack, msr_ack, machine.state,
+                        None if inv_lost else nm_to_report_pct(actual_o, ref),
+                        nm_to_report_pct(demand, ref) if vcu_valid else None)
             if feedback != self._feedback_key:
                 self._feedback_key = feedback
                 self._feedback = TorqueFeedback(*feedback)
@@ -541,7 +563,7 @@ class GatewayCore:
             if limits != self._limits_key:
                 self._limits_key = limits
                 self._limits = TorqueLimits(*limits)
-        command_in = (enabled, command, iq, motoring_limit, regen_limit)
+        command_in = (enabled, command, iq, id_a, motoring_limit, regen_limit)
         # 0.0 == -0.0: a zero command (-0.0 in reverse) is rebuilt unless its sign matches.
         if command_in != self._command_in or (
                 command == 0.0 and _copysign(1.0, command) != _copysign(
@@ -550,11 +572,14 @@ class GatewayCore:
             self._command = InverterCommand(
                 _TORQUE_MODE if enabled else _STANDBY_MODE, enabled,
                 _clip(command, TORQUE_COMMAND_MAX_NM), _clip(iq, IQ_COMMAND_MAX_A),
+                id_a if id_a > ID_COMMAND_MIN_A else ID_COMMAND_MIN_A,
                 _clip(motoring_limit, TORQUE_LIMIT_MAX_NM),
                 _clip(regen_limit, TORQUE_LIMIT_MAX_NM))
         faults = self._faults_cache.get(mask)
         if faults is None:
             faults = self._faults(mask, final.flags)
+        if cyclic:  # this output's GW_TorqueLimits goes to the ESP
+            self._ref_sent, self._ref_sent_speed = ref, speed
         return _new_core_output(
             self._command,
             self._feedback,
@@ -563,8 +588,9 @@ class GatewayCore:
             faults,
             tuple(events) if events else (),
             stopped,
-            CoreDiagnostics(ref, sign * demand, ceiling, floor, monitor.permissible_nm,
-                            required_v, available_v, sup.rx_error_count, t),
+            CoreDiagnostics(ref, req_ref, sign * demand, ceiling, floor,
+                            monitor.permissible_nm, monitor.lowest_nm, required_v, available_v,
+                            sup.rx_error_count, t),
         )
 
     # ----------------------------------------------------------------- helpers

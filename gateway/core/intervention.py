@@ -9,18 +9,17 @@ core computes each cycle:
   start-up before the inverter and VCU are valid, shutdown);
 - ``asr`` / ``msr``: the ASR / MSR request is being honoured (the acknowledge);
 - ``miss``: the motor misses the request being honoured: actual torque above the
-  ASR limit (or below the MSR floor) by more than :data:`LIMITED_MISS_NM`, or the
-  voltage check (12) says the commanded q-current, which carries the request, is not
-  reachable;
-- ``within``: actual torque within :data:`LIMITED_MISS_NM` / 2 of the request and
-  the voltage check passes (hysteresis: between the two neither timer runs).
+  ASR limit (or below the MSR floor) by more than :data:`LIMITED_MISS_NM`. The torque
+  alone decides: the voltage check (12) predicts a miss but is none itself, it stays
+  the ``voltage_limited`` fault bit;
+- ``within``: actual torque within :data:`LIMITED_MISS_NM` / 2 of the request
+  (hysteresis: between the two neither timer runs).
 
 ``miss`` must hold for longer than :data:`LIMITED_ENTER_S` to enter ``LIMITED``
 (debounce) and ``within`` for longer than :data:`LIMITED_EXIT_S` to leave it towards
 the request in force. ``LIMITED`` means "the motor cannot follow the request", so it is
 entered only from ``REDUCTION`` or ``INCREASE`` and left at once when no request is
-honoured any more: without a request there is nothing to miss, whatever the voltage
-check says (that stays a diagnostic fault bit).
+honoured any more: without a request there is nothing to miss.
 :func:`render_markdown` prints the same table for the README.
 """
 
@@ -79,11 +78,11 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition(_S.REDUCTION, Guard(asr=False, msr=True), _S.INCREASE, "ASR ended, MSR begins"),
     Transition(_S.REDUCTION, Guard(asr=False), _S.NONE, "ASR request ended"),
     Transition(_S.REDUCTION, Guard(miss_long=True), _S.LIMITED,
-               "motor stays above the ASR limit, or (12) does not allow the command"),
+               "motor stays above the ASR limit"),
     Transition(_S.INCREASE, Guard(asr=True), _S.REDUCTION, "MSR ended, ASR begins"),
     Transition(_S.INCREASE, Guard(msr=False), _S.NONE, "MSR request ended"),
     Transition(_S.INCREASE, Guard(miss_long=True), _S.LIMITED,
-               "motor stays below the MSR torque, or (12) does not allow the command"),
+               "motor stays below the MSR torque"),
     Transition(_S.LIMITED, Guard(asr=True, within_long=True), _S.REDUCTION,
                "motor follows the ASR limit again"),
     Transition(_S.LIMITED, Guard(msr=True, within_long=True), _S.INCREASE,
@@ -179,13 +178,13 @@ def render_markdown() -> str:
         "",
         "Rows are tried in order; the first match wins; no match keeps the state.",
         ("`miss_long`: the motor misses the request being honoured (actual torque more "
-         f"than {LIMITED_MISS_NM:g} Nm above the ASR limit or below the MSR torque, or the "
-         "voltage check (12) fails for the commanded q-current) for longer than "
-         f"{LIMITED_ENTER_S * 1e3:g} ms; it never holds without a request. "
-         f"`within_long`: within {LIMITED_MISS_NM / 2:g} Nm and the voltage suffices for "
-         f"longer than {LIMITED_EXIT_S * 1e3:g} ms."),
+         f"than {LIMITED_MISS_NM:g} Nm above the ASR limit or below the MSR torque) for "
+         f"longer than {LIMITED_ENTER_S * 1e3:g} ms; it never holds without a request. "
+         f"`within_long`: within {LIMITED_MISS_NM / 2:g} Nm for longer than "
+         f"{LIMITED_EXIT_S * 1e3:g} ms."),
         "",
-        ("LIMITED is entered only from REDUCTION or INCREASE: without an ASR or MSR request "
-         "a failing voltage check sets the `voltage_limited` fault bit only."),
+        ("LIMITED is decided from the torque alone and entered only from REDUCTION or "
+         "INCREASE: a failing voltage check (12) sets the `voltage_limited` fault bit only, "
+         "with or without a request."),
     ]
     return "\n".join(lines)

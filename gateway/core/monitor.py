@@ -7,28 +7,45 @@ percent conversion and its own ramps, so one mistake cannot be in both. It watch
 for unintended *propulsion*, the hazard E-Gas level 2 is about. In oriented Nm
 (positive = selected drive direction)::
 
-    permissible = max(0, min(driver demand, ASR limit), MSR allowance)
+    permissible = max(0, min(driver demand, ASR ceiling), MSR floor)
+    lowest      = min(0, max(driver demand, MSR floor))
     violation   = command > permissible + tolerance
                   or actual > held permissible + tolerance
+                  or command < lowest - tolerance
+                  or actual < held lowest - tolerance
 
 - ASR limit: in ``direct`` mode min(fast, slow); in ``mimic`` mode the fast target
   only, since the adaptation may lag the slow target (an engine's air path), and the
-  monitor does not model that lag. No ASR limit while ASR is not honoured: recovery
-  ramps then stay below the demand anyway.
-- MSR allowance: the MSR torque while MSR is honoured, then falling at the recovery
-  rate (the adaptation lets regen come back at that rate).
+  monitor does not model that lag. After ASR (request ended or no longer honoured)
+  the ceiling rises from the last limit at the recovery rate until it reaches the
+  demand: the monitor's own copy of the recovery ramp, so an MSR request or anything
+  else that lifted the command in a step would be caught.
+- MSR floor: the MSR torque while MSR is honoured (negative: a regeneration limit),
+  then falling at the recovery rate (the adaptation lets regen come back at that
+  rate) until it is below the demand.
 - 0: regen that is less than the driver asked for (low-speed fade, battery limit,
-  MSR, ramps toward zero) is not propulsion and must not trip the monitor.
+  MSR, ramps toward zero) is not propulsion and must not trip the monitor, and drive
+  torque below the demand is no excess regeneration.
+- lowest: the most negative torque permitted. The adaptation never regenerates more
+  than the driver asks for (or the MSR floor allows), so regeneration beyond it is a
+  fault of the main path or the inverter: on a low-µ road it locks the driven wheels.
 - Driver demand: the VCU's value while it is valid, else the last one falling
   toward 0 at the VCU-loss rate.
 - The actual torque is compared with the largest permissible torque of the last
-  :data:`ACTUAL_RESPONSE_ALLOWANCE_S`: the inverter needs one frame to get a new
-  command and one to report the result. After the driver changes the drive
-  direction the actual torque is not judged for that long either (what the inverter
-  reports until then belongs to the old direction); the command is judged throughout.
+  response allowance (one INV_Status cycle from the DBC plus the configured
+  ``monitor.inverter_response_time_s``): the inverter needs one frame to get a new
+  command, its current loop to settle and one frame to report the result. The
+  window is counted back from the time the INV_Status frame was *received*, so a
+  frame that waited in a queue is judged against the bounds of its own time. After
+  the driver changes the drive direction the actual torque is not judged for that
+  long either (what the inverter reports until then belongs to the old direction),
+  and the ASR ceiling and MSR floor of the old direction are dropped, as the
+  adaptation drops them; the command is judged throughout.
   While INV_Status is not valid its last actual torque is not judged at all.
 
-A violation that lasts longer than ``debounce_s`` trips the monitor. From then on
+A violation that lasts longer than ``debounce_s`` trips the monitor. For the
+actual torque that means violating INV_Status frames whose receive times span more
+than ``debounce_s``: a burst of queued frames proves nothing about duration. From then on
 the command is clamped to the permissible torque (without the tolerance, which is a
 detection allowance only), and the clamp rises at most at the recovery rate. If the
 *actual* torque still exceeds the bound for :data:`POWER_STAGE_OFF_AFTER_S` after the
@@ -48,8 +65,12 @@ from collections import deque
 from gateway.config import GatewayConfig
 from gateway.frames import AsrRequest, DriveDirection, VcuDemand
 
-# One command frame to the inverter, one status frame back, plus current-loop settling.
-ACTUAL_RESPONSE_ALLOWANCE_S: float = 0.04
+INF = math.inf
+# Before the core passes the DBC's INV_Status cycle time: 10 ms (GenMsgCycleTime).
+DEFAULT_STATUS_CYCLE_S: float = 0.01
+# An INV_Status frame judged this long after it was received is older than any queue
+# the shell lets build up; bounds of older times are forgotten.
+MAX_FRAME_AGE_S: float = 0.2
 # After a trip, an inverter still above the bound this long ignores its torque command.
 POWER_STAGE_OFF_AFTER_S: float = 0.1
 _ROUND_TO_HALF_NM: float = 2.0  # the advertised reference torque has 0.5 Nm steps
@@ -57,10 +78,42 @@ _REFERENCE_MIN_NM: float = 10.0  # the floor the gateway advertises above top sp
 _REFERENCE_MAX_NM: float = 1000.0
 
 
-class TorqueMonitor:
-    """The monitor's state and step (no I/O, time passed in)."""
+class _SlidingBound:
+    """Largest (or, negated, smallest) bound over a window back from a given time.
 
-    def __init__(self, cfg: GatewayConfig) -> None:
+    A monotonic deque of (time, value): values fall from front to back, so the largest
+    value at or after any time within the horizon is the first entry not older than it.
+    """
+
+    __slots__ = ("_entries",)
+
+    def __init__(self) -> None:
+        self._entries: deque[tuple[float, float]] = deque()
+
+    def push(self, t_s: float, value: float, horizon_s: float) -> None:
+        entries = self._entries
+        while entries and entries[-1][1] <= value:
+            entries.pop()
+        entries.append((t_s, value))
+        while entries[0][0] < horizon_s:
+            entries.popleft()
+
+    def since(self, t_s: float) -> float:
+        """Largest value pushed at or after ``t_s`` (the newest one if all are older)."""
+        for time, value in self._entries:
+            if time >= t_s:
+                return value
+        return self._entries[-1][1]
+
+
+class TorqueMonitor:
+    """The monitor's state and step (no I/O, time passed in).
+
+    ``status_cycle_s`` is the INV_Status cycle time (s), normally the DBC's.
+    """
+
+    def __init__(self, cfg: GatewayConfig, status_cycle_s: float = DEFAULT_STATUS_CYCLE_S,
+                 ) -> None:
         table = cfg.speed_torque_map.points
         self._speeds = tuple(p.speed_rpm for p in table)
         self._torques = tuple(p.motoring_torque_nm for p in table)
@@ -72,20 +125,27 @@ class TorqueMonitor:
         self._vcu_fall = cfg.supervision.vcu_loss_ramp_nm_per_s
         self._tol = cfg.monitor.tolerance_nm
         self._debounce = cfg.monitor.debounce_s
+        # One command frame out, the current loop, one status frame back.
+        self.response_allowance_s = status_cycle_s + cfg.monitor.inverter_response_time_s
         self._ref_speed = math.nan  # speed (rpm) of the last reference computed (NaN: none)
         self._ref_value = _REFERENCE_MIN_NM
         self._demand = 0.0
         self._sign = 1.0  # drive direction of the last valid VCU frame
         self._actual_blind_until = -math.inf  # after a direction change, see step()
-        self._msr_allow = 0.0
-        self._held: deque[tuple[float, float]] = deque()
-        self._violating_since: float | None = None
-        self._actual_since: float | None = None
+        self._asr_ceiling = INF  # ASR limit, then its recovery ramp; inf: none
+        self._msr_floor = -INF  # MSR torque, then its ramp down; -inf: none
+        self._held_high = _SlidingBound()
+        self._held_low = _SlidingBound()  # of the negated lowest torque
+        self._cmd_since: float | None = None  # first step of a command violation
+        self._actual_since: float | None = None  # receive time of the first bad frame
+        self._off_since: float | None = None
         self._clamp = 0.0
+        self._clamp_low = 0.0
         self.tripped = False  # latched until restart
         self.power_stage_off = False  # latched until restart
-        self.reason = ""  # "command" or "actual": what tripped it
+        self.reason = ""  # "command" or "actual", "... regen" for the lower bound
         self.permissible_nm = 0.0  # oriented, of the last step
+        self.lowest_nm = 0.0  # oriented, of the last step
         self.newly_tripped = False  # the last step tripped it
         self.newly_off = False  # the last step switched the power stage off
 
@@ -115,16 +175,19 @@ class TorqueMonitor:
 
     def step(self, t_s: float, dt_s: float, *, vcu: VcuDemand | None,
              request: AsrRequest | None, speed_rpm: float, actual_nm: float | None,
-             command_nm: float) -> float:
+             command_nm: float, actual_rx_s: float | None = None) -> float:
         """Check one command against the permissible torque; return the command to send.
 
         ``t_s``: core time (s); ``dt_s``: ramp time step (s); ``vcu``: the VCU frame in
         force (None while VCU_Demand is not valid: then the last valid direction holds
         and the demand allowance falls toward 0); ``request``: the ESP request being
-        applied (None: none); the inverter's speed (rpm) and actual torque (Nm; None
-        while INV_Status is not valid: a stale value proves nothing); the adaptation's
+        applied (None: none); ``speed_rpm``: the motor speed (rpm) the ESP's percentages
+        refer to (that of the reference last advertised); the inverter's actual torque
+        (Nm; None while INV_Status is not valid: a stale value proves nothing) and the
+        core time (s) its frame was received (None: ``t_s``); the adaptation's
         ``command_nm``. Torques are physical (Nm). After the call,
-        :attr:`permissible_nm`, :attr:`newly_tripped` and :attr:`newly_off` describe it.
+        :attr:`permissible_nm`, :attr:`lowest_nm`, :attr:`newly_tripped` and
+        :attr:`newly_off` describe it.
         """
         if vcu is not None:
             sign = -1.0 if vcu.drive_direction == DriveDirection.REVERSE else 1.0
@@ -132,94 +195,118 @@ class TorqueMonitor:
                 # The torque the inverter reports until it has the new command belongs to
                 # the old direction: judge the actual torque again after the allowance.
                 self._sign = sign
-                self._actual_blind_until = t_s + ACTUAL_RESPONSE_ALLOWANCE_S
+                self._actual_blind_until = t_s + self.response_allowance_s
+                # The limits belong to the old direction; the adaptation drops them too
+                # and brings any torque in the new direction back as a ramp.
+                self._asr_ceiling, self._msr_floor = INF, -INF
         sign = self._sign
-        permissible = self._permissible(dt_s, sign, vcu, request, speed_rpm)
-        self.permissible_nm = permissible
-        held = self._hold(t_s, permissible)
+        permissible, lowest = self._bounds(dt_s, sign, vcu, request, speed_rpm)
+        self.permissible_nm, self.lowest_nm = permissible, lowest
+        horizon = t_s - self.response_allowance_s - MAX_FRAME_AGE_S
+        self._held_high.push(t_s, permissible, horizon)
+        self._held_low.push(t_s, -lowest, horizon)
         cmd = sign * command_nm
-        cmd_bad = cmd > permissible + self._tol
-        actual_bad = (actual_nm is not None and sign * actual_nm > held + self._tol
-                      and t_s >= self._actual_blind_until)
+        tol = self._tol
+        cmd_high = cmd > permissible + tol
+        cmd_bad = cmd_high or cmd < lowest - tol
+        actual_bad = actual_high = False
+        rx = t_s if actual_rx_s is None else actual_rx_s
+        if actual_nm is not None and rx >= self._actual_blind_until:
+            actual = sign * actual_nm
+            since = rx - self.response_allowance_s
+            actual_high = actual > self._held_high.since(since) + tol
+            actual_bad = actual_high or actual < -self._held_low.since(since) - tol
         newly = False
-        if cmd_bad or actual_bad or self._violating_since is not None:
-            newly = self._judge(t_s, cmd_bad, actual_bad, permissible)
+        if cmd_bad or actual_bad or self._cmd_since is not None or (
+                self._actual_since is not None):
+            newly = self._judge(t_s, rx, cmd_bad=cmd_bad, actual_bad=actual_bad,
+                                high=cmd_high if cmd_bad else actual_high)
+            if newly:
+                self._clamp, self._clamp_low = permissible, lowest
         self.newly_tripped = newly
         self.newly_off = False
-        if self.tripped:
+        if self.tripped:  # after a trip only: cost does not matter
             self._clamp = min(permissible, self._clamp + self._rise * dt_s)
-            cmd = min(cmd, self._clamp)  # after a trip only: cost does not matter
-            self.newly_off = self._escalate(t_s, actual_bad and not newly)
+            self._clamp_low = max(lowest, self._clamp_low - self._rise * dt_s)
+            cmd = max(min(cmd, self._clamp), self._clamp_low)
+            self.newly_off = self._escalate(rx, actual_bad and not newly)
         if self.power_stage_off:
             return 0.0
         return sign * cmd
 
-    def _permissible(self, dt_s: float, sign: float, vcu: VcuDemand | None,
-                     request: AsrRequest | None, speed_rpm: float) -> float:
-        """Oriented permissible torque (Nm) without the tolerance."""
+    def _bounds(self, dt_s: float, sign: float, vcu: VcuDemand | None,
+                request: AsrRequest | None, speed_rpm: float) -> tuple[float, float]:
+        """Oriented (permissible, lowest) torque (Nm), both without the tolerance."""
         if vcu is not None:
             self._demand = sign * vcu.driver_torque_demand_nm
         else:
             fall = self._vcu_fall * dt_s
             d = self._demand
             self._demand = d - fall if d > fall else (d + fall if d < -fall else 0.0)
-        allowed = self._demand
-        msr = False
+        demand = self._demand
+        asr = msr = False
         if request is not None:
             ref = self.reference_nm(speed_rpm)
             # Conditional expressions rather than min()/max(): ten times cheaper.
             if request.asr_request:
+                asr = True
                 asr_pct = request.torque_reduction_fast_pct
                 slow = request.torque_reduct_slow_pct
                 if self._direct and slow < asr_pct:
                     asr_pct = slow
-                asr_nm = asr_pct / 100.0 * ref
-                allowed = allowed if allowed < asr_nm else asr_nm
+                self._asr_ceiling = asr_pct / 100.0 * ref
             if request.msr_request:
                 msr = True
                 msr_nm = request.msr_torque_pct / 100.0 * ref
-                self._msr_allow = msr_nm if msr_nm < self._msr_cap else self._msr_cap
-        if not msr:
-            fading = self._msr_allow - self._rise * dt_s
-            self._msr_allow = fading if fading > 0.0 else 0.0
-        allowed = allowed if allowed > self._msr_allow else self._msr_allow
-        return allowed if allowed > 0.0 else 0.0
+                self._msr_floor = msr_nm if msr_nm < self._msr_cap else self._msr_cap
+        step = self._rise * dt_s
+        if not asr and self._asr_ceiling < INF:  # the recovery ramp after ASR
+            rising = self._asr_ceiling + step
+            self._asr_ceiling = rising if rising < demand else INF
+        if not msr and self._msr_floor > -INF:  # regen comes back at the same rate
+            falling = self._msr_floor - step
+            self._msr_floor = falling if falling > demand else -INF
+        ceiling, floor = self._asr_ceiling, self._msr_floor
+        allowed = demand if demand < ceiling else ceiling
+        allowed = allowed if allowed > floor else floor
+        lowest = demand if demand > floor else floor
+        return (allowed if allowed > 0.0 else 0.0), (lowest if lowest < 0.0 else 0.0)
 
-    def _judge(self, t_s: float, cmd_bad: bool, actual_bad: bool, permissible: float) -> bool:
-        """Debounce the violation; True in the step the monitor trips."""
-        if not (cmd_bad or actual_bad):
-            self._violating_since = None
-            return False
-        if self._violating_since is None:
-            self._violating_since = t_s
-            return False
-        if self.tripped or t_s - self._violating_since <= self._debounce:
-            return False
-        self.tripped = True
-        self.reason = "command" if cmd_bad else "actual"
-        self._clamp = permissible
-        return True
+    def _judge(self, t_s: float, rx_s: float, *, cmd_bad: bool, actual_bad: bool,
+               high: bool) -> bool:
+        """Debounce the violations; True in the step the monitor trips.
 
-    def _escalate(self, t_s: float, actual_bad: bool) -> bool:
-        """After a trip: power stage off once the actual torque stays too high; True then."""
+        A command violation is timed in core time, an actual-torque one by the receive
+        times of the violating INV_Status frames.
+        """
+        if not cmd_bad:
+            self._cmd_since = None
+        elif self._cmd_since is None:
+            self._cmd_since = t_s
         if not actual_bad:
             self._actual_since = None
+        elif self._actual_since is None:
+            self._actual_since = rx_s
+        if self.tripped:
             return False
-        if self._actual_since is None:
-            self._actual_since = t_s
+        debounce = self._debounce
+        cmd_long = self._cmd_since is not None and t_s - self._cmd_since > debounce
+        actual_long = self._actual_since is not None and rx_s - self._actual_since > debounce
+        if not (cmd_long or actual_long):
             return False
-        if self.power_stage_off or t_s - self._actual_since < POWER_STAGE_OFF_AFTER_S:
+        self.tripped = True
+        self.reason = ("command" if cmd_long else "actual") + ("" if high else " regen")
+        return True
+
+    def _escalate(self, rx_s: float, actual_bad: bool) -> bool:
+        """After a trip: power stage off once the actual torque stays too high; True then."""
+        if not actual_bad:
+            self._off_since = None
+            return False
+        if self._off_since is None:
+            self._off_since = rx_s
+            return False
+        if self.power_stage_off or rx_s - self._off_since < POWER_STAGE_OFF_AFTER_S:
             return False
         self.power_stage_off = True
         return True
-
-    def _hold(self, t_s: float, value: float) -> float:
-        """Largest permissible torque of the last ACTUAL_RESPONSE_ALLOWANCE_S (sliding max)."""
-        held = self._held
-        while held and held[-1][1] <= value:
-            held.pop()
-        held.append((t_s, value))
-        horizon = t_s - ACTUAL_RESPONSE_ALLOWANCE_S
-        while held[0][0] < horizon:
-            held.popleft()
-        return held[0][1]

@@ -25,6 +25,8 @@ from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from gateway.config import DQ_TORQUE_PER_BACK_EMF, POWER_BALANCE_TOLERANCE_PCT
+
 GRAVITY_MPS2 = 9.80665  # standard gravity (CGPM 1901): the loads are quoted against it
 RPM_TO_RADPS = 2.0 * math.pi / 60.0
 DEFAULT_PARAMS_RESOURCE = "params/doblo_fev.toml"  # inside the gateway.sim package
@@ -149,16 +151,34 @@ class TyreParams(_Frozen):
 
 
 class MotorParams(_Frozen):
-    """PMSM, eqs. (12)-(13)."""
+    """PMSM, eqs. (12)-(13), in amplitude-invariant dq as the gateway's ``MotorConfig``.
+
+    K_t = 1.5 K_b (power balance), L_d the d axis of the field weakening, p the pole pairs.
+    """
 
     peak_power_kw: Positive
     peak_torque_nm: Positive
     torque_constant_nm_per_a: Positive
     q_resistance_ohm: Positive
     q_inductance_h: Positive
+    d_inductance_h: Positive
+    pole_pairs: Annotated[int, Field(ge=1, le=32, strict=True)]
     back_emf_v_s_per_rad: Positive
     peak_current_a: Positive
     rotor_inertia_kg_m2: Positive
+
+    @model_validator(mode="after")
+    def _power_balance(self) -> Self:
+        kt, kb = self.torque_constant_nm_per_a, self.back_emf_v_s_per_rad
+        off_pct = 100.0 * abs(kt - DQ_TORQUE_PER_BACK_EMF * kb) / kt
+        if not off_pct <= POWER_BALANCE_TOLERANCE_PCT:
+            msg = (
+                f"back_emf_v_s_per_rad = {kb} breaks the power balance with "
+                f"torque_constant_nm_per_a = {kt}: amplitude-invariant dq needs K_t = "
+                f"{DQ_TORQUE_PER_BACK_EMF:g} K_b, off by {off_pct:.1f} %"
+            )
+            raise ValueError(msg)
+        return self
 
     @model_validator(mode="after")
     def _current_reaches_torque(self) -> Self:
@@ -183,10 +203,10 @@ class InverterParams(_Frozen):
     """The simulated inverter's q-axis current controller."""
 
     current_loop_bandwidth_hz: Annotated[float, Field(gt=0.0, le=400.0, allow_inf_nan=False)]
-    # Share of the DC-link voltage usable as q-axis voltage (space-vector modulation).
+    # Largest dq voltage amplitude per DC-link volt (space-vector modulation: 1/sqrt(3)).
     voltage_utilisation: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)]
-    # Field weakening (d-axis current, outside eq. 12) holds the q-axis back-EMF at this
-    # share of the available voltage above the speed where it would exceed it.
+    # The field-weakening d-axis current is chosen for this share of the available voltage,
+    # the rest is headroom for the q-axis current controller.
     field_weakening_voltage_fraction: Fraction
 
 

@@ -1,4 +1,4 @@
-"""PNG figures of a run, in the style of the paper's Fig. 9-11 and 14-15, plus launch plots.
+"""PNG figures of a run, in the style of the paper's Fig. 9-11 and 14-15, plus launch and MSR plots.
 
 matplotlib's object API on the Agg canvas: no pyplot state, no display, safe in
 tests and threads. Every function takes trace columns (:mod:`gateway.sim.trace`) and
@@ -18,6 +18,7 @@ from matplotlib.figure import Figure
 
 from gateway.sim.params import GRAVITY_MPS2, VehicleParams
 from gateway.sim.scenarios import dlc as dlc_track
+from gateway.sim.scenarios import msr as msr_scenario
 from gateway.sim.scenarios import swd as swd_scenario
 from gateway.sim.scenarios.base import Criterion, ScenarioSetup
 from gateway.sim.scenarios.launch import SLIP_GRACE_S, SLIP_LIMIT
@@ -105,6 +106,43 @@ def plot_launch(trace: Trace, setup: ScenarioSetup, criteria: Sequence[Criterion
     a_brake.set_xlabel("time (s)")
     a_brake.legend(loc="upper right", fontsize=8)
     return [_save(fig, out_dir / f"{stem}.png")]
+
+
+def plot_msr(trace: Trace, setup: ScenarioSetup, criteria: Sequence[Criterion],
+             out_dir: Path) -> list[Path]:
+    """Wheel speeds, front slip, torques and the MSR request of a lift-off on low friction."""
+    t = trace["t_s"]
+    fig, (a_speed, a_slip, a_torque, a_msr) = _figure(4, 11.0)
+    fig.suptitle(_title(setup, criteria, "lift-off with full regen, mu "
+                        f"{setup.mu.fl:g} left / {setup.mu.fr:g} right"))
+    for key, label in WHEELS:
+        a_speed.plot(t, trace[f"wheel_speed_{key}_kph"], label=label,
+                     lw=1.6 if key in ("fl", "fr") else 1.0)
+    a_speed.plot(t, trace["vx_mps"] * KPH_PER_MPS, "k--", lw=1.0, label="vehicle vx")
+    _shade(a_speed, t, trace["msr_request"], "MSR_Request", "tab:blue")
+    a_speed.set_ylabel("speed (km/h)")
+    a_speed.legend(loc="upper right", ncol=3, fontsize=8)
+
+    a_slip.plot(t, trace["slip_fl"] * 100, label="slip FL")
+    a_slip.plot(t, trace["slip_fr"] * 100, label="slip FR")
+    a_slip.axhline(msr_scenario.SLIP_LIMIT * 100, color="tab:red", ls="--", lw=1,
+                   label=f"limit {msr_scenario.SLIP_LIMIT * 100:g} %")
+    a_slip.set_ylabel("slip ratio (9) (%)")
+    a_slip.legend(loc="lower right", fontsize=8)
+
+    a_torque.plot(t, trace["driver_demand_nm"], label="driver demand (VCU)")
+    a_torque.plot(t, trace["torque_command_nm"], label="gateway command")
+    a_torque.plot(t, trace["motor_torque_nm"], "--", label="motor actual")
+    a_torque.set_ylabel("motor torque (Nm)")
+    a_torque.legend(loc="lower right", fontsize=8)
+
+    a_msr.plot(t, trace["msr_torque_pct"], label="MSR_Torque")
+    _shade(a_msr, t, trace["msr_request"], "MSR_Request", "tab:blue")
+    _shade(a_msr, t, trace["esp_degraded"], "ESP degraded (no engine intervention)", "grey")
+    a_msr.set_ylabel("MSR floor (% ref)")
+    a_msr.set_xlabel("time (s)")
+    a_msr.legend(loc="lower right", fontsize=8)
+    return [_save(fig, out_dir / "msr.png")]
 
 
 def plot_launch_comparison(runs: Sequence[tuple[str, Trace]], out_dir: Path,
@@ -287,6 +325,8 @@ def plot_run(trace: Trace, setup: ScenarioSetup, criteria: Sequence[Criterion],
     name = setup.name
     if name.startswith("launch"):
         return plot_launch(trace, setup, criteria, out_dir)
+    if name == "msr-low-mu":
+        return plot_msr(trace, setup, criteria, out_dir)
     if name == "sis":
         return [*plot_sis(trace, setup, criteria, out_dir), plot_models(trace, setup, out_dir)]
     if name == "swd":

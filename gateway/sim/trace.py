@@ -69,7 +69,8 @@ COLUMNS: tuple[Column, ...] = (
            "ESP slow-path torque target, % of the advertised reference (100 = no limit)"),
     Column("asr_request", "-", "ESP ASR_Request bit (1 = torque intervention requested)"),
     Column("msr_request", "-", "ESP MSR_Request bit"),
-    Column("msr_torque_pct", "%", "ESP MSR_Torque, % of the advertised reference"),
+    Column("msr_torque_pct", "%", "ESP MSR_Torque, the floor, % of the advertised "
+           "reference (negative: a regeneration limit)"),
     Column("asr_ack", "-", "gateway's ASR_Ack as the ESP last received it"),
     Column("reference_torque_nm", "Nm", "reference torque advertised in GW_TorqueLimits"),
     Column("intervention_state", "-",

@@ -150,6 +150,26 @@ def test_msr_floor_fades_at_the_recovery_rate() -> None:
     assert s.command_nm == pytest.approx(-RATE * DT)
 
 
+def test_msr_does_not_cancel_the_asr_recovery_ramp() -> None:
+    """ASR ends and MSR 0 Nm starts in the same frame: the torque still ramps, no step."""
+    s = run(DIRECT, DRIVING, [inputs(asr=True, fast=78.0, slow=78.0)] * 3)
+    assert s.command_nm == 78.0
+    commands = []
+    for _ in range(3):
+        s = adapt(DIRECT, inputs(msr=True, msr_nm=0.0), s)
+        commands.append(s.command_nm)
+    assert commands == pytest.approx([82.0, 86.0, 90.0])
+    assert s.ceiling_nm < INF
+    assert s.floor_nm == 0.0
+
+
+def test_msr_floor_below_a_recovering_ceiling_limits_regen() -> None:
+    """During the ramp the MSR floor still bounds regeneration from below."""
+    s = run(DIRECT, DRIVING, [inputs(asr=True, fast=20.0, slow=20.0)])
+    s = adapt(DIRECT, inputs(msr=True, msr_nm=-30.0, demand=-80.0), s)
+    assert s.command_nm == -30.0
+
+
 def test_asr_overrides_a_fading_msr_floor() -> None:
     """A reduction request right after MSR is not held up by the MSR floor."""
     s = run(DIRECT, DRIVING, [inputs(msr=True, msr_nm=30.0, demand=-80.0)])
@@ -237,7 +257,7 @@ targets = st.floats(min_value=0.0, max_value=300.0)  # ASR percentages are >= 0
 step_inputs = st.builds(
     AdaptationInputs,
     asr_active=st.booleans(), fast_nm=targets, slow_nm=targets, msr_active=st.booleans(),
-    msr_nm=st.floats(min_value=0.0, max_value=30.0), demand_nm=torques,
+    msr_nm=st.floats(min_value=-200.0, max_value=30.0), demand_nm=torques,
     drive_max_nm=st.floats(min_value=0.0, max_value=273.0),
     brake_max_nm=st.floats(min_value=0.0, max_value=273.0), to_zero=st.booleans(),
     restart=st.booleans(), dt_s=st.floats(min_value=0.0, max_value=0.02))
@@ -280,6 +300,18 @@ def test_property_recovery_step_bounded_by_rate(p: AdaptationParams,
             assert s.command_nm - max(before.command_nm, 0.0) <= RATE * x.dt_s + 1e-9
 
 
+@given(params, st.lists(step_inputs, min_size=2, max_size=60))
+def test_property_recovering_ceiling_bounds_the_rise_whatever_msr_does(
+        p: AdaptationParams, steps: list[AdaptationInputs]) -> None:
+    """While an ASR ceiling recovers, the command rises at most rate * dt, MSR or not."""
+    s = INITIAL_STATE
+    for x in steps:
+        before = s
+        s = adapt(p, x, s)
+        if before.ceiling_nm < INF and not x.asr_active:
+            assert s.command_nm - max(before.command_nm, 0.0) <= RATE * x.dt_s + 1e-9
+
+
 @given(params, step_inputs, step_inputs, targets, targets, targets, targets)
 def test_property_monotonic_in_targets(p: AdaptationParams, history: AdaptationInputs,
                                        x: AdaptationInputs, fast_a: float, fast_b: float,
@@ -292,3 +324,39 @@ def test_property_monotonic_in_targets(p: AdaptationParams, history: AdaptationI
     hi = adapt(p, x._replace(asr_active=True, fast_nm=hi_fast, slow_nm=hi_slow), s)
     mid = adapt(p, x._replace(asr_active=True, fast_nm=hi_fast, slow_nm=lo_slow), s)
     assert lo.command_nm <= mid.command_nm <= hi.command_nm
+
+
+def test_asr_toggled_every_frame_still_settles_on_the_slow_target() -> None:
+    """A replay that alternates ASR on/off each frame cannot keep the slow path open.
+
+    Slow-path only request (fast 100 %): the torque reaches the slow target as the lag
+    dictates, instead of restarting from the recovered torque at every new episode.
+    """
+    s = DRIVING._replace(command_nm=150.0)
+    on = inputs(asr=True, fast=1e9, slow=78.0, demand=150.0)
+    off = inputs(demand=150.0)
+    for _ in range(150):  # 3 s
+        s = adapt(MIMIC, on, s)
+        s = adapt(MIMIC, off, s)
+    s = adapt(MIMIC, on, s)
+    assert s.command_nm < 80.0
+
+
+def test_lag_state_is_kept_for_one_time_constant_after_asr() -> None:
+    """Within tau after ASR ends the lag is kept; after it the next ASR starts afresh."""
+    s = run(MIMIC, DRIVING, [inputs(asr=True, fast=1e9, slow=50.0)] * 30)
+    kept = s.slow_lag_nm
+    s = run(MIMIC, s, [inputs()] * 5)
+    assert s.slow_lag_nm == kept
+    s = run(MIMIC, s, [inputs()] * round(TAU_S / DT))
+    assert math.isnan(s.slow_lag_nm)
+
+
+def test_restart_within_the_hold_never_starts_above_the_torque_in_effect() -> None:
+    """The driver lifted meanwhile: the kept lag is cut down to the torque in effect."""
+    s = run(MIMIC, DRIVING, [inputs(asr=True, fast=1e9, slow=150.0)] * 3)
+    s = run(MIMIC, s, [inputs(demand=40.0)] * 3)
+    assert s.command_nm == 40.0
+    s = adapt(MIMIC, inputs(asr=True, fast=1e9, slow=150.0, demand=200.0), s)
+    # From 40 Nm (not from the kept ~150 Nm) one lag step toward the 150 Nm target.
+    assert s.command_nm == pytest.approx(40.0 + 110.0 * (1.0 - math.exp(-DT / TAU_S)))

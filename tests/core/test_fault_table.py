@@ -67,11 +67,11 @@ def check_esp_request_lost() -> None:
     cmds = rig.commands(i)
     assert rises_at_most(cmds, RISE_NM)
     assert cmds[-1] == 260.0  # ramped all the way back to the demand
-    # Ack held while the held reduction still acts, at most ack_clear_delay_s.
+    # The ack says "executed": it holds while the last request is fresh, never after.
     acked = [o.diagnostics.time_s for o in rig.ticks[i:] if o.torque_feedback.asr_ack]
     assert acked
-    assert max(acked) - last_frame_t <= CFG.supervision.ack_clear_delay_s + EPS
-    assert max(acked) - last_frame_t > CFG.supervision.ack_clear_delay_s - 2 * CYCLE_S
+    assert all(not o.torque_feedback.asr_ack for o in lost)
+    assert max(acked) - last_frame_t <= (CFG.supervision.esp_timeout_cycles + 0.5) * CYCLE_S
     assert rig.ticks[-1].torque_feedback.intervention_state is InterventionState.NONE
     # Recovery: N good frames in a row.
     rig.send["ASR"] = True
@@ -83,17 +83,19 @@ def check_esp_request_lost() -> None:
     assert out.gateway_state is GatewayState.NORMAL
 
 
-def check_esp_request_lost_short_ramp_clears_ack_early() -> None:
+def check_esp_request_lost_clears_ack_while_torque_rises() -> None:
     rig = started()
-    rig.request = asr(50.0, 50.0)  # 130 Nm, 20 Nm below the demand
+    rig.request = asr(20.0, 20.0)  # 52 Nm, 98 Nm below the demand
     rig.run(0.3)
     rig.send["ASR"] = False
     i = len(rig.ticks)
     rig.run(0.3)
-    acked = [o for o in rig.ticks[i:] if o.torque_feedback.asr_ack]
-    ramp_done = next(k for k, o in enumerate(rig.ticks[i:])
-                     if o.inverter_command.torque_command_nm == 150.0)
-    assert len(acked) <= ramp_done + 1  # the ack ends with the ramp, before 500 ms
+    # No ack is sent in any cycle in which the command exceeds the last request.
+    rising = [o for o in rig.ticks[i:] if o.inverter_command.torque_command_nm > 52.0 + EPS]
+    assert rising
+    assert not any(o.torque_feedback.asr_ack for o in rising)
+    assert all(o.torque_feedback.intervention_state is not InterventionState.REDUCTION
+               for o in rising)
 
 
 def check_esp_request_invalid() -> None:
@@ -274,21 +276,32 @@ def check_monitor_trip() -> None:
 
 def check_voltage_limited() -> None:
     rig = started()
-    rig.speed_rpm = 11000.0  # back-EMF 299 V > 0.577 * 400 V
+    # 11,000 rpm on a 150 V link: the back-EMF (499 V) is out of reach of 0.577 * 150 V even
+    # with the most field weakening the current circle leaves.
+    rig.speed_rpm, rig.dc_voltage_v = 11000.0, 150.0
     out = rig.run(CYCLE_S)
     assert out.faults.voltage_limited
     assert out.gateway_state is GatewayState.NORMAL
+    cmd = out.inverter_command
+    assert cmd.id_command_a == pytest.approx(
+        -math.sqrt(420.0**2 - cmd.iq_command_a**2), abs=1e-6)
     # No request: the diagnostic bit only, the ESP is not told LIMITED.
     out = rig.run(0.3)
     assert out.faults.voltage_limited
     assert out.torque_feedback.intervention_state is InterventionState.NONE
-    # A request the voltage does not let the motor realise: LIMITED after the debounce.
-    rig.request = asr(50.0, 50.0)
+    # A request the motor follows: REDUCTION; the voltage check alone never gives LIMITED.
+    rig.request = asr(20.0, 20.0)
+    out = rig.run(0.3)
+    assert out.faults.voltage_limited
+    assert out.torque_feedback.intervention_state is InterventionState.REDUCTION
+    # The motor's torque misses the 52 Nm limit by 8 Nm: LIMITED after the debounce.
+    rig.actual_override_nm = 60.0
     out = rig.run(0.05)
     assert out.torque_feedback.intervention_state is InterventionState.REDUCTION
     out = rig.run(0.1)
     assert out.torque_feedback.intervention_state is InterventionState.LIMITED
-    rig.speed_rpm = 2000.0
+    rig.actual_override_nm = None
+    rig.speed_rpm, rig.dc_voltage_v = 2000.0, 400.0
     out = rig.run(CYCLE_S)
     assert not out.faults.voltage_limited
     out = rig.run(0.3)
@@ -347,7 +360,7 @@ def check_clock_backwards() -> None:
 
 SCENARIOS: dict[FaultId, tuple[Callable[[], None], ...]] = {
     FaultId.ESP_REQUEST_LOST: (check_esp_request_lost,
-                               check_esp_request_lost_short_ramp_clears_ack_early),
+                               check_esp_request_lost_clears_ack_while_torque_rises),
     FaultId.ESP_REQUEST_INVALID: (check_esp_request_invalid,
                                   check_esp_request_invalid_both_requests),
     FaultId.VCU_LOST: (check_vcu_lost,),

@@ -14,6 +14,7 @@ from gateway.codec import Codec
 from gateway.config import AdaptationConfig, GatewayConfig
 from gateway.core import CoreOutput, EventKind, GatewayCore, gateway_core
 from gateway.core.clock import MAX_CONTROL_STEP_S
+from gateway.core.gateway_core import _clip
 from gateway.core.map_arrays import envelope_arrays
 from gateway.core.percent import PCT_BIT, nm_to_report_pct
 from gateway.dbc import load_database
@@ -102,7 +103,8 @@ def test_inverter_limits_are_the_envelope() -> None:
 
 def test_feedback_uses_the_available_reference() -> None:
     """reference = available: ReferenceTorque is the map torque at this speed; max 100 %."""
-    rig = Rig(speed_rpm=6000.0)
+    cfg = CFG.model_copy(update={"adaptation": AdaptationConfig(reference="available")})
+    rig = Rig(cfg=cfg, speed_rpm=6000.0)
     out = rig.start()
     assert out.torque_limits.reference_torque_nm == 159.0
     assert out.torque_limits.max_torque_avail_pct == 100.0
@@ -164,7 +166,9 @@ def test_reverse_driving_reports_oriented_values() -> None:
     rig = Rig(direction=DriveDirection.REVERSE, demand_nm=-100.0, speed_rpm=-1000.0)
     out = rig.start()
     assert out.inverter_command.torque_command_nm == -100.0
-    assert out.torque_feedback.actual_torque_pct > 0.0
+    actual_pct = out.torque_feedback.actual_torque_pct
+    assert actual_pct is not None
+    assert actual_pct > 0.0
     assert out.torque_feedback.driver_demand_pct == pytest.approx(100 / 260 * 100, abs=PCT_BIT)
     rig.request = asr(10.0, 10.0)
     out = rig.run(0.05)
@@ -228,8 +232,9 @@ def test_msr_limited_when_the_envelope_cannot_give_the_msr_torque() -> None:
 
 
 def test_cruising_above_the_voltage_limit_without_a_request_is_not_limited() -> None:
-    """9000 rpm, no ASR/MSR: voltage_limited is set as a diagnostic, the ESP sees NONE."""
-    rig = Rig(speed_rpm=9000.0, demand_nm=60.0)  # back-EMF 245 V > 0.577 * 400 V
+    """9000 rpm on a 150 V link, no ASR/MSR: voltage_limited is a diagnostic, the ESP sees NONE."""
+    # Back-EMF 408 V: out of reach of 0.577 * 150 V within the 420 A circle.
+    rig = Rig(speed_rpm=9000.0, demand_nm=60.0, dc_voltage_v=150.0)
     rig.start()
     i = len(rig.ticks)
     rig.run(1.0)
@@ -238,15 +243,36 @@ def test_cruising_above_the_voltage_limit_without_a_request_is_not_limited() -> 
         InterventionState.NONE}
 
 
-def test_msr_limited_when_the_voltage_does_not_allow_the_command() -> None:
-    """MSR at 11000 rpm, where (12) fails: the request is not realised, LIMITED after 100 ms."""
-    rig = Rig(speed_rpm=11000.0, demand_nm=-30.0)
+def test_asr_at_high_speed_followed_by_the_motor_is_reduction_not_limited() -> None:
+    """9,000 rpm, 400 V, ASR 50 % of the available 106 Nm: command and actual torque are both
+    about 53 Nm. Field weakening reaches that torque, and the motor follows: REDUCTION."""
+    cfg = GatewayConfig(adaptation=AdaptationConfig(reference="available"))
+    rig = Rig(cfg=cfg, speed_rpm=9000.0, dc_voltage_v=400.0, demand_nm=150.0)
+    rig.start()
+    rig.request = asr(50.0, 50.0)
+    rig.run(1.0)
+    out = rig.ticks[-1]
+    assert out.inverter_command.torque_command_nm == pytest.approx(53.0, abs=0.5)
+    assert rig.actual_nm == pytest.approx(53.0, abs=0.5)
+    assert out.inverter_command.id_command_a < 0.0  # field weakening
+    assert not out.faults.voltage_limited
+    assert {o.torque_feedback.intervention_state for o in rig.ticks[-50:]} == {
+        InterventionState.REDUCTION}
+
+
+def test_a_failing_voltage_check_alone_never_gives_limited() -> None:
+    """MSR at 11000 rpm on a 150 V link: the voltage bit is set, but the motor follows the
+    MSR torque, so the state stays INCREASE; a torque miss still gives LIMITED."""
+    rig = Rig(speed_rpm=11000.0, demand_nm=-30.0, dc_voltage_v=150.0)
     rig.start()
     rig.request = msr(10.0)
+    out = rig.run(0.5)
+    assert out.faults.voltage_limited
+    assert out.torque_feedback.intervention_state is InterventionState.INCREASE
+    rig.actual_override_nm = 18.0  # 8 Nm below the 26 Nm MSR torque, inside the monitor
     out = rig.run(0.05)
     assert out.torque_feedback.intervention_state is InterventionState.INCREASE
     out = rig.run(0.1)
-    assert out.faults.voltage_limited
     assert out.torque_feedback.intervention_state is InterventionState.LIMITED
     rig.request = NO_REQUEST
     out = rig.run(CYCLE_S)
@@ -337,11 +363,17 @@ def test_bad_cycle_times_are_refused() -> None:
 
 
 def test_fixed_reference_above_the_signal_range_is_refused() -> None:
-    """A fixed reference the ReferenceTorque signal cannot carry is a clear error."""
-    cfg = CFG.model_copy(update={"adaptation": AdaptationConfig(
-        reference="fixed", fixed_reference_torque_nm=1500.0)})
+    """A fixed reference the ReferenceTorque signal cannot carry is refused by the config."""
     with pytest.raises(ValueError, match="fixed_reference_torque_nm"):
-        GatewayCore(cfg)
+        AdaptationConfig(reference="fixed", fixed_reference_torque_nm=1500.0)
+
+
+def test_a_nan_command_never_reaches_the_inverter_as_a_bound() -> None:
+    """A defect that produced NaN is sent as 0 Nm, not as -500 Nm of regeneration."""
+    assert _clip(math.nan, 500.0) == 0.0
+    assert _clip(-math.inf, 500.0) == -500.0
+    assert _clip(math.inf, 500.0) == 500.0
+    assert _clip(-12.5, 500.0) == -12.5
 
 
 def test_dbc_cycle_times_are_accepted() -> None:
@@ -416,10 +448,13 @@ def test_property_reported_percentages_round_trip(script: list[dict[str, object]
         bit_nm = PCT_BIT / 100.0 * ref
         actual = rig.reported_actual_nm  # forward: oriented = physical
         demand = out.diagnostics.driver_demand_nm
+        actual_pct, demand_pct = fb.frame.actual_torque_pct, fb.frame.driver_demand_pct
+        assert actual_pct is not None  # both senders are fresh in this scenario
+        assert demand_pct is not None
         if abs(actual) <= ref:
-            assert fb.frame.actual_torque_pct * ref / 100 == pytest.approx(actual, abs=bit_nm)
+            assert actual_pct * ref / 100 == pytest.approx(actual, abs=bit_nm)
         if abs(demand) <= ref:
-            assert fb.frame.driver_demand_pct * ref / 100 == pytest.approx(demand, abs=bit_nm)
+            assert demand_pct * ref / 100 == pytest.approx(demand, abs=bit_nm)
 
 
 @settings(max_examples=40)
@@ -451,7 +486,8 @@ def test_property_reused_frames_match_their_inputs(script: list[dict[str, object
     for out in rig.outputs:
         ref = out.diagnostics.reference_torque_nm
         assert out.torque_limits.reference_torque_nm == ref
-        assert out.torque_feedback.driver_demand_pct == nm_to_report_pct(
+        demand_pct = out.torque_feedback.driver_demand_pct
+        assert demand_pct is None or demand_pct == nm_to_report_pct(
             out.diagnostics.driver_demand_nm, ref)  # forward: oriented = physical
         cmd = out.inverter_command
         assert cmd.iq_command_a == pytest.approx(cmd.torque_command_nm / 0.65)

@@ -12,20 +12,19 @@ from hypothesis import strategies as st
 from gateway.config import AdaptationConfig, GatewayConfig
 from gateway.core import monitor as monitor_module
 from gateway.core.adaptation import AdaptationInputs, AdaptationParams, AdaptationState, adapt
-from gateway.core.monitor import (
-    ACTUAL_RESPONSE_ALLOWANCE_S,
-    POWER_STAGE_OFF_AFTER_S,
-    TorqueMonitor,
-)
+from gateway.core.monitor import POWER_STAGE_OFF_AFTER_S, TorqueMonitor
 from gateway.core.percent import quantise_reference_nm
 from gateway.core.speed_torque_map import SpeedTorqueMap
 from gateway.frames import AsrRequest, DriveDirection, GatewayState, InterventionState, VcuDemand
 from tests.core.rig import CYCLE_S, NO_REQUEST, Rig, asr, msr
 
 CFG = GatewayConfig()
+AVAILABLE = CFG.model_copy(update={"adaptation": AdaptationConfig(reference="available")})
 DIRECT = CFG.model_copy(update={"adaptation": AdaptationConfig(mode="direct")})
 TOL = CFG.monitor.tolerance_nm
 DEBOUNCE = CFG.monitor.debounce_s
+# One INV_Status cycle plus the configured inverter response time.
+ALLOWANCE_S = TorqueMonitor(CFG).response_allowance_s
 
 
 def vcu(demand: float, direction: DriveDirection = DriveDirection.FORWARD) -> VcuDemand:
@@ -67,7 +66,8 @@ def test_monitor_shares_no_code_with_the_adaptation_path() -> None:
 def test_own_reference_agrees_with_the_adaptation_path(speed: float) -> None:
     """The monitor's own map lookup gives the reference the gateway advertises."""
     env = SpeedTorqueMap(CFG.speed_torque_map).envelope(speed, 100.0, 1e9, reverse=False)
-    assert TorqueMonitor(CFG).reference_nm(speed) == quantise_reference_nm(env.table_motoring_nm)
+    assert TorqueMonitor(AVAILABLE).reference_nm(speed) == quantise_reference_nm(
+        env.table_motoring_nm)
 
 
 def test_fixed_reference() -> None:
@@ -147,7 +147,7 @@ def test_direction_change_gives_the_actual_torque_the_response_allowance() -> No
     d.vcu = vcu(-20.0)
     d.step(-20.0)
     d.vcu = vcu(0.0, DriveDirection.REVERSE)
-    for _ in range(round(ACTUAL_RESPONSE_ALLOWANCE_S / CYCLE_S)):
+    for _ in range(round(ALLOWANCE_S / CYCLE_S)):
         d.step(0.0, actual=-20.0)
     assert not d.m.tripped
     for _ in range(4):
@@ -219,7 +219,7 @@ def test_actual_torque_gets_the_response_allowance() -> None:
     d = Driver()
     d.step(150.0)
     d.request = asr(20.0, 20.0)
-    lag_steps = round(ACTUAL_RESPONSE_ALLOWANCE_S / CYCLE_S)
+    lag_steps = round(ALLOWANCE_S / CYCLE_S)
     for _ in range(lag_steps):
         d.step(52.0, actual=150.0)
     for _ in range(20):
@@ -340,3 +340,154 @@ def test_property_no_false_trip_with_the_real_mapping(mode: str,
         rig.send["INV_Status"] = bool(phase["inverter"])
         rig.run(float(phase["seconds"]))  # type: ignore[arg-type]
         assert not rig.ticks[-1].faults.monitor_trip, rig.events()
+
+
+# ------------------------------------------------------- recovery ceiling, lower bound
+
+
+def test_permissible_follows_the_recovery_ramp_after_asr() -> None:
+    """After ASR the permissible torque rises from the limit at the recovery rate."""
+    d = Driver()
+    d.vcu = vcu(200.0)
+    d.request = asr(30.0, 30.0)  # 78 Nm of 260
+    d.step(78.0)
+    assert d.m.permissible_nm == pytest.approx(78.0)
+    d.request = msr(0.0)  # the ESP ends ASR and asks for MSR 0 % in the same frame
+    d.step(82.0)
+    assert d.m.permissible_nm == pytest.approx(82.0)
+    d.step(86.0)
+    assert d.m.permissible_nm == pytest.approx(86.0)
+    assert not d.m.tripped
+
+
+def test_a_step_to_the_demand_after_asr_trips() -> None:
+    """A command that jumps back to the demand when ASR ends is caught by the ramp bound."""
+    d = Driver()
+    d.vcu = vcu(200.0)
+    d.request = asr(30.0, 30.0)
+    d.step(78.0)
+    d.request = msr(0.0)
+    for _ in range(4):
+        d.step(200.0, actual=78.0)
+    assert d.m.tripped
+    assert d.m.reason == "command"
+
+
+def test_lowest_is_the_regen_demand() -> None:
+    """No request: the most negative permissible torque is the driver's regen demand."""
+    d = Driver()
+    d.vcu = vcu(-80.0)
+    d.step(-80.0)
+    assert d.m.lowest_nm == -80.0
+    d.vcu = vcu(50.0)
+    d.step(50.0)
+    assert d.m.lowest_nm == 0.0
+
+
+def test_lowest_follows_a_negative_msr_floor_and_its_ramp() -> None:
+    """MSR -20 Nm while the driver asks -80 Nm: regen beyond -20 Nm is excess, then it fades."""
+    d = Driver()
+    d.vcu = vcu(-80.0)
+    d.request = msr(-20.0 / 260.0 * 100.0)
+    d.step(-20.0)
+    assert d.m.lowest_nm == pytest.approx(-20.0)
+    d.request = None
+    d.step(-24.0)
+    assert d.m.lowest_nm == pytest.approx(-24.0)
+
+
+def test_excess_regeneration_trips() -> None:
+    """A command regenerating more than the driver asks for trips the monitor (regen)."""
+    d = Driver()
+    d.vcu = vcu(-30.0)
+    for _ in range(5):
+        d.step(-120.0, actual=-30.0)
+    assert d.m.tripped
+    assert d.m.reason == "command regen"
+    # The clamp holds the command at the lowest permissible torque.
+    assert d.step(-120.0, actual=-30.0) == pytest.approx(-30.0)
+
+
+def test_inverter_regenerating_beyond_the_bound_trips_and_is_switched_off() -> None:
+    """The actual torque stays far below the lowest bound: trip, then power stage off."""
+    d = Driver()
+    d.vcu = vcu(-30.0)
+    steps = round((DEBOUNCE + POWER_STAGE_OFF_AFTER_S + ALLOWANCE_S) / CYCLE_S) + 4
+    for _ in range(steps):
+        d.step(-30.0, actual=-150.0)
+    assert d.m.tripped
+    assert d.m.reason == "actual regen"
+    assert d.m.power_stage_off
+
+
+# ------------------------------------------- the actual torque judged at its receive time
+
+
+def _late(d: Driver, command: float, actual: float, rx: float) -> float:
+    """One step whose INV_Status frame (with ``actual``) was received at ``rx``."""
+    d.t = round(d.t + CYCLE_S, 9)
+    return d.m.step(d.t, CYCLE_S, vcu=d.vcu, request=d.request, speed_rpm=d.speed,
+                    actual_nm=actual, command_nm=command, actual_rx_s=rx)
+
+
+def test_response_allowance_comes_from_the_status_cycle_and_the_config() -> None:
+    """Allowance = INV_Status cycle time + monitor.inverter_response_time_s."""
+    assert TorqueMonitor(CFG, 0.02).response_allowance_s == pytest.approx(
+        0.02 + CFG.monitor.inverter_response_time_s)
+
+
+def test_an_inverter_reporting_two_cycles_late_never_trips() -> None:
+    """ASR cuts 150 -> 52 Nm; the inverter's torque follows two frames late."""
+    d = Driver()
+    d.step(150.0)
+    d.request = asr(20.0, 20.0)
+    history = [150.0, 150.0]
+    for _ in range(50):
+        history.append(52.0)
+        d.step(52.0, actual=history[-3])
+    assert not d.m.tripped
+
+
+def test_status_frames_queued_70_ms_do_not_trip() -> None:
+    """Frames that waited 70 ms before they were read are judged at their receive times."""
+    d = Driver()
+    d.step(150.0)
+    d.request = asr(20.0, 20.0)
+    cut_t = d.t + CYCLE_S
+    # The inverter followed the cut one frame later, but its frames sat 70 ms in a queue:
+    # at each step the core sees the frame received 70 ms ago.
+    for _ in range(30):
+        rx = round(d.t + CYCLE_S - 0.07, 9)
+        actual = 150.0 if rx <= cut_t else 52.0
+        _late(d, 52.0, actual, rx)
+    assert not d.m.tripped
+
+
+def test_a_burst_of_queued_bad_frames_is_not_a_lasting_violation() -> None:
+    """Four violating frames received within 1.5 ms, read one per cycle: no trip.
+
+    They span 30 ms of reading time but only 1.5 ms of the inverter's time: the debounce
+    counts the time the violation was seen on the bus.
+    """
+    d = Driver()
+    d.step(150.0)
+    rx0 = d.t
+    for k in range(4):
+        _late(d, 150.0, 200.0, round(rx0 + 0.0005 * k, 9))
+    for _ in range(5):
+        d.step(150.0)
+    assert not d.m.tripped
+
+
+def test_an_inverter_staying_high_100_ms_trips_and_latches() -> None:
+    """A real fault: the actual torque stays 100 Nm above the bound for 100 ms."""
+    d = Driver()
+    d.request = asr(20.0, 20.0)
+    for _ in range(10):
+        d.step(52.0, actual=150.0)
+    assert d.m.tripped
+    assert d.m.reason == "actual"
+    d.request = None
+    for _ in range(300):
+        d.step(150.0)
+    assert d.m.tripped  # latched until restart

@@ -73,6 +73,7 @@ def test_reported_percent_round_trips_within_one_bit(ref: float, share: float) -
     assert isinstance(back_lim, Decoded)
     assert isinstance(back_lim.frame, TorqueLimits)
     pct = back.frame.actual_torque_pct
+    assert pct is not None
     ref_back = back_lim.frame.reference_torque_nm
     assert ref_back == reference
     assert pct_to_nm(pct, ref_back) == pytest.approx(torque, abs=PCT_BIT / 100 * reference)

@@ -29,7 +29,7 @@ def ecu() -> InverterEcu:
 
 def command(torque: float, *, enable: bool = True, mode: InverterMode = InverterMode.TORQUE,
             motoring: float = 260.0, regen: float = 200.0) -> InverterCommand:
-    return InverterCommand(mode, enable, torque, torque / 0.65, motoring, regen)
+    return InverterCommand(mode, enable, torque, torque / 0.65, 0.0, motoring, regen)
 
 
 def run(inv: InverterEcu, start_s: float, steps: int) -> float:

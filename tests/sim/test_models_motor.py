@@ -6,12 +6,13 @@ import math
 
 import pytest
 
+from gateway.config import MotorConfig
+from gateway.core.motor_equations import field_weakening
 from gateway.sim.models.battery import terminal_voltage_v
 from gateway.sim.models.inverter_model import InverterModel
 from gateway.sim.models.motor import (
     current_decay,
     drive_torque_nm,
-    effective_back_emf_v,
     electrical_step,
     steady_state_voltage_v,
 )
@@ -34,7 +35,7 @@ def test_electrical_steady_state_is_vq_equals_r_i_plus_kb_w() -> None:
     vq = 120.0
     decay = current_decay(M.q_resistance_ohm, M.q_inductance_h, DT)
     iq = 0.0
-    for _ in range(200):  # 30 electrical time constants
+    for _ in range(400):  # 34 electrical time constants
         iq = electrical_step(iq, vq, M.back_emf_v_s_per_rad * speed, M.q_resistance_ohm, decay)
     assert steady_state_voltage_v(iq, speed, M.q_resistance_ohm, M.back_emf_v_s_per_rad) == (
         pytest.approx(vq, rel=1e-9))
@@ -60,11 +61,32 @@ def test_transmission_loses_efficiency_in_both_directions() -> None:
     assert drive_torque_nm(-100.0, -500.0, k, eta) == pytest.approx(-100.0 * eta * k)
 
 
-def test_field_weakening_caps_the_back_emf() -> None:
-    """The q-axis back-EMF is K_b w below the cap and held at the cap above it, both signs."""
-    assert effective_back_emf_v(100.0, 0.26, 180.0) == pytest.approx(26.0)
-    assert effective_back_emf_v(1200.0, 0.26, 180.0) == 180.0
-    assert effective_back_emf_v(-1200.0, 0.26, 180.0) == -180.0
+def test_field_weakening_reaches_the_map_above_base_speed() -> None:
+    """95 Nm at 9,000 rpm: the back-EMF (408 V) is above the voltage, so the inverter
+    weakens the field (i_d < 0) and reaches the torque without saturating its voltage."""
+    inv = inverter()
+    speed = 9000.0 * RPM
+    for _ in range(100):
+        inv.step(95.0, speed, DT)
+    assert M.back_emf_v_s_per_rad * speed > P.inverter.voltage_utilisation * inv.dc_voltage_v
+    assert inv.id_a < 0.0
+    assert math.hypot(inv.id_a, inv.iq_a) <= M.peak_current_a
+    assert not inv.voltage_limited
+    assert inv.torque_nm == pytest.approx(95.0, rel=1e-3)
+
+
+def test_field_weakening_uses_the_gateways_equations_and_constants() -> None:
+    """The inverter's d-axis current is the gateway's field weakening (same convention, same
+    motor constants) at the share of the voltage it keeps for field weakening."""
+    inv = inverter()
+    speed_rpm = 7000.0
+    for _ in range(100):
+        inv.step(120.0, speed_rpm * RPM, DT)
+    aimed_v = P.inverter.field_weakening_voltage_fraction * inv.dc_voltage_v
+    expected, _, feasible = field_weakening(inv.iq_ref_a, speed_rpm, aimed_v, MotorConfig())
+    assert feasible
+    assert expected < 0.0
+    assert inv.id_a == pytest.approx(expected, rel=1e-6)
 
 
 def test_current_controller_tracks_a_step_within_5_ms() -> None:
@@ -88,7 +110,9 @@ def test_voltage_limit_and_anti_windup() -> None:
     weak = P.model_copy(update={"battery": P.battery.model_copy(
         update={"open_circuit_voltage_v": 120.0})})
     inv = inverter(weak)
-    speed = 2500.0 * RPM  # back-EMF 68 V, capped at 62 V by field weakening, of ~69 V
+    # Back-EMF 113 V against ~69 V: field weakening within the 420 A circle cannot close the
+    # gap for 385 A of i_q.
+    speed = 2500.0 * RPM
     saturated = 0
     for _ in range(300):
         v_dc = inv.dc_voltage_v  # the limit of a step uses the DC link measured before it
@@ -107,13 +131,14 @@ def test_voltage_limit_and_anti_windup() -> None:
 
 
 def test_dc_power_balance() -> None:
-    """V_dc I_dc = T_m w_m + 3/2 R_q i_q^2, and V_dc = V_oc - R_b I_dc."""
+    """V_dc I_dc = T_m w_m + 3/2 R (i_d^2 + i_q^2), and V_dc = V_oc - R_b I_dc."""
     inv = inverter()
     speed = 5000.0 * RPM
     for _ in range(100):
         inv.step(150.0, speed, DT)
+    assert inv.id_a < 0.0  # field weakening: its copper loss counts too
     mech = inv.torque_nm * speed
-    loss = 1.5 * M.q_resistance_ohm * inv.iq_a ** 2
+    loss = 1.5 * M.q_resistance_ohm * (inv.iq_a ** 2 + inv.id_a ** 2)
     assert inv.dc_voltage_v * inv.dc_current_a == pytest.approx(mech + loss, rel=1e-9)
     assert inv.dc_voltage_v == pytest.approx(
         P.battery.open_circuit_voltage_v - P.battery.internal_resistance_ohm * inv.dc_current_a)

@@ -12,6 +12,9 @@ from typing import Any
 import pytest
 
 from gateway.config import GatewayConfig
+from gateway.core.motor_equations import DQ_POWER_FACTOR
+from gateway.sim.ecus import inverter_ecu
+from gateway.sim.models import inverter_model
 from gateway.sim.models.tyre import pacejka
 from gateway.sim.params import (
     GRAVITY_MPS2,
@@ -118,18 +121,39 @@ def test_static_loads_sum_to_weight() -> None:
 
 
 def test_motor_constants_match_gateway_config() -> None:
-    """K_t, R_q, L_q, K_b, k, eta, peak current and peak power equal the gateway's defaults."""
+    """K_t, R, L_q, L_d, p, K_b, k, eta, peak current and peak power equal the gateway's."""
     p = default_vehicle_params()
     cfg = GatewayConfig().motor
     assert p.motor.torque_constant_nm_per_a == cfg.torque_constant_nm_per_a
     assert p.motor.q_resistance_ohm == cfg.q_resistance_ohm
     assert p.motor.q_inductance_h == cfg.q_inductance_h
+    assert p.motor.d_inductance_h == cfg.d_inductance_h
+    assert p.motor.pole_pairs == cfg.pole_pairs
     assert p.motor.back_emf_v_s_per_rad == cfg.back_emf_v_s_per_rad
     assert p.motor.peak_current_a == cfg.peak_current_a
     assert p.motor.peak_power_kw == cfg.peak_power_kw
     assert p.transmission.reduction_ratio == cfg.reduction_ratio
     assert p.transmission.efficiency == cfg.transmission_efficiency
     assert p.inverter.voltage_utilisation == cfg.voltage_utilisation
+
+
+def test_vehicle_and_gateway_use_the_same_dq_convention() -> None:
+    """Both keep the amplitude-invariant power balance K_t = 1.5 K_b, and the simulated
+    inverter counts the copper loss with the same 3/2 (its DC power is the gateway's P)."""
+    p = default_vehicle_params().motor
+    cfg = GatewayConfig().motor
+    for kt, kb in ((p.torque_constant_nm_per_a, p.back_emf_v_s_per_rad),
+                   (cfg.torque_constant_nm_per_a, cfg.back_emf_v_s_per_rad)):
+        assert kt == pytest.approx(DQ_POWER_FACTOR * kb, rel=1e-3)
+    assert inverter_model.COPPER_LOSS_FACTOR == DQ_POWER_FACTOR
+    assert inverter_ecu.COPPER_LOSS_FACTOR == DQ_POWER_FACTOR
+
+
+def test_a_back_emf_constant_breaking_the_power_balance_is_refused() -> None:
+    """The vehicle file is held to the same power balance as the gateway configuration."""
+    data = _raw()
+    data["motor"]["back_emf_v_s_per_rad"]["value"] = 0.26  # K_t / 2.5
+    assert any("breaks the power balance" in problem for problem in _problems(data))
 
 
 def test_speed_torque_map_matches_gateway_config() -> None:

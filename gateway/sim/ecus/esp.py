@@ -7,11 +7,40 @@ and ``GW_TorqueLimits`` as it read the engine ECU's frames. Its torque requests 
 percentages of the reference torque the gateway advertises. The ESP owns its hydraulic
 unit, so its brake pressure requests go to the brake hydraulics directly, not over CAN.
 
+Conventions towards its counterpart, those of the production VW (PQ platform) brake
+and engine ECUs whose CAN frames ``Bremse_1``, ``Motor_1`` and ``Motor_2`` the open
+opendbc database ``vw_golf_mk4.dbc`` documents, and of a Bosch-style TCS controller:
+
+* Fast and slow targets: ``TorqueReductionFast`` never exceeds ``TorqueReductSlow``
+  (VW's ``ASR_Eingriffsmoment_schnell`` <= ``ASR_Eingriffsmoment_langsam``). The
+  slow (air-path) target is the limit; the fast (ignition) path only cuts below it,
+  also while the torque recovers, where the slow target alone leads it back.
+* Available torque: no torque target above ``MaxTorqueAvailPct`` and no MSR floor
+  below ``MinTorqueAvailPct`` or above ``MaxTorqueAvailPct`` (VW's engine reports
+  ``Begrenzungsmoment`` and ``Minimales_Motormoment_bei_Zuendungseingriff`` in
+  ``Motor_2`` so the ESP never asks for torque it cannot get). The controller
+  integrals are bounded by the same range.
+* ``InterventionState`` FAULT: engine intervention unavailable. The ESP stops its
+  torque and MSR requests and falls back to brake-only traction control, as on VW's
+  ``Fehlerstatus_Brems_Momenteneingriff`` in ``Motor_1``; it resumes when the state
+  leaves FAULT (see :mod:`gateway.sim.ecus.esp_supervision`).
+* An SNA actual torque, driver demand or available torque (``None``): engine
+  intervention unavailable as well, a closed torque loop needs those values.
+* ``InterventionState`` LIMITED, or a request not (yet) acknowledged by ``ASR_Ack``
+  / ``MSR_Ack``: the motor does not follow, so the controller integrals hold instead
+  of winding further (anti-windup by conditional integration, as a TCS controller
+  freezes its integrator while the engine torque is saturated). A request left
+  unacknowledged for 100 ms degrades the ESP (latched, a production DTC).
+* MSR: the floor may be negative, a partial regeneration limit (the ESP lets the
+  motor regenerate as much as the tyres carry); 0 % is no regeneration. While MSR is
+  not requested ``MSR_Torque`` reads 0 %.
+
 Pure code: no clock, no I/O; time comes in as ``now_s``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from gateway.decode_result import Decoded, DecodeResult
@@ -20,6 +49,7 @@ from gateway.frames import (
     EspDynamics,
     EspSteering,
     Frame,
+    InterventionState,
     TorqueFeedback,
     TorqueLimits,
     WheelSpeeds,
@@ -59,6 +89,11 @@ _SWA_SPEED_DPS_MAX = 2000.0
 
 def _clip(value: float, limit: float) -> float:
     return min(max(value, -limit), limit)
+
+
+def _nm(pct: float | None, ref_nm: float, unknown_nm: float) -> float:
+    """Torque (Nm) of a percentage of ``ref_nm``; ``unknown_nm`` for an SNA value (None)."""
+    return unknown_nm if pct is None else pct / PCT * ref_nm
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,11 +180,24 @@ class EspEcu:
             reason = DegradedReason.NO_REFERENCE
         engine_ok = reason is DegradedReason.NONE
         driver_nm = actual_nm = 0.0
-        if ref_nm is not None and sup.feedback is not None:
-            driver_nm = sup.feedback.driver_demand_pct / PCT * ref_nm
-            actual_nm = sup.feedback.actual_torque_pct / PCT * ref_nm
+        low_nm, high_nm = -math.inf, math.inf
+        follows = True
+        fb, limits = sup.feedback, sup.limits
+        if ref_nm is not None and fb is not None:
+            # SNA values leave the ESP degraded (engine_ok False); these stand-ins only
+            # feed the brake paths and the trace meanwhile.
+            driver_nm = _nm(fb.driver_demand_pct, ref_nm, 0.0)
+            actual_nm = _nm(fb.actual_torque_pct, ref_nm, driver_nm)
+            follows = (fb.intervention_state is not InterventionState.LIMITED
+                       and (fb.asr_ack or not self._sent_asr)
+                       and (fb.msr_ack or not self._sent_msr))
+        if ref_nm is not None and limits is not None:
+            low_nm = _nm(limits.min_torque_avail_pct, ref_nm, -math.inf)
+            high_nm = _nm(limits.max_torque_avail_pct, ref_nm, math.inf)
         wheels = sensors.wheel_speed_kph
-        demand = self._traction.step(ESP_CYCLE_S, wheels, driver_nm, actual_nm, engine_ok)
+        demand = self._traction.step(ESP_CYCLE_S, wheels, driver_nm, actual_nm, engine_ok,
+                                     min_torque_nm=low_nm, max_torque_nm=high_nm,
+                                     engine_follows=follows)
 
         v_ref_mps = 0.5 * (wheels.rl + wheels.rr) / KPH_PER_MPS
         yaw = self.yaw_controller.step(now_s, ESP_CYCLE_S, YawInputs(
@@ -172,10 +220,14 @@ class EspEcu:
             if yaw.torque_limit_nm is not None:
                 fast_nm = min(fast_nm, yaw.torque_limit_nm)
                 slow_nm = min(slow_nm, yaw.torque_limit_nm)
-            fast_pct = min(max(fast_nm / ref_nm * PCT, 0.0), PCT)
-            slow_pct = min(max(slow_nm / ref_nm * PCT, 0.0), PCT)
+            top_pct = min(max(high_nm / ref_nm * PCT, 0.0), PCT)  # MaxTorqueAvailPct
+            slow_pct = min(max(slow_nm / ref_nm * PCT, 0.0), top_pct)
+            fast_pct = min(max(fast_nm / ref_nm * PCT, 0.0), slow_pct)  # fast <= slow
         if msr and ref_nm is not None:
-            msr_pct = min(max(demand.msr_nm / ref_nm * PCT, 0.0), PCT)
+            # Within both the signal's range and the torque the gateway has available.
+            lowest = max(low_nm / ref_nm * PCT, -PCT)
+            highest = max(min(high_nm / ref_nm * PCT, PCT), lowest)
+            msr_pct = min(max(demand.msr_nm / ref_nm * PCT, lowest), highest)
         braking = any(p > 0.0 for p in brake)
         self._sent_asr, self._sent_msr = asr, msr
         self._degraded = not engine_ok

@@ -11,7 +11,14 @@ that decision, counted in ESP cycles:
 * acknowledge missing: ASR (or MSR) requested and ``ASR_Ack`` (``MSR_Ack``) not set
   for more than ``ack_timeout_cycles`` in a row. The counterpart receives the
   requests and does not honour them, so this is latched for the rest of the drive
-  cycle (until :meth:`GatewaySupervision.reset`, the next ignition).
+  cycle (until :meth:`GatewaySupervision.reset`, the next ignition);
+* intervention impossible: the latest ``GW_TorqueFeedback`` reports
+  ``InterventionState`` FAULT. The counterpart itself says it cannot act on a torque
+  request, as VW's engine ECU sets ``Fehlerstatus_Brems_Momenteneingriff`` in
+  ``Motor_1``; not latched, it follows the gateway's state;
+* torque unknown: the actual or driver-demand torque, or the available torque range,
+  is SNA (``None``). A torque controller cannot close its loop on a value it does not
+  have; not latched either.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import Enum
 
-from gateway.frames import TorqueFeedback, TorqueLimits
+from gateway.frames import InterventionState, TorqueFeedback, TorqueLimits
 
 
 class DegradedReason(Enum):
@@ -30,6 +37,8 @@ class DegradedReason(Enum):
     ASR_ACK_MISSING = "ASR requests not acknowledged"
     MSR_ACK_MISSING = "MSR requests not acknowledged"
     NO_REFERENCE = "no usable reference torque advertised"
+    GATEWAY_FAULT = "gateway reports intervention impossible (FAULT)"
+    TORQUE_UNKNOWN = "gateway torque values not available (SNA)"
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,6 +127,10 @@ class GatewaySupervision:
             reason = self._latched
         elif self._lost:
             reason = DegradedReason.FEEDBACK_LOST
+        elif fb is not None and fb.intervention_state is InterventionState.FAULT:
+            reason = DegradedReason.GATEWAY_FAULT
+        elif _torque_unknown(fb, self.limits):
+            reason = DegradedReason.TORQUE_UNKNOWN
         else:
             reason = DegradedReason.NONE
         return SupervisionState(
@@ -127,3 +140,13 @@ class GatewaySupervision:
             feedback=self.feedback,
             limits=self.limits,
         )
+
+
+def _torque_unknown(feedback: TorqueFeedback | None, limits: TorqueLimits | None) -> bool:
+    """Tell whether a torque value the controllers need is missing or SNA (None)."""
+    if feedback is None or limits is None:
+        return True
+    values: tuple[float | None, ...] = (
+        feedback.actual_torque_pct, feedback.driver_demand_pct,
+        limits.max_torque_avail_pct, limits.min_torque_avail_pct)
+    return any(v is None for v in values)

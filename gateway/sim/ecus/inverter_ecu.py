@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 
+from gateway.core.motor_equations import DQ_POWER_FACTOR
 from gateway.decode_result import Decoded, DecodeResult
 from gateway.frames import (
     InverterCommand,
@@ -57,7 +58,7 @@ STAGE_HEAT_CAPACITY_J_PER_K = 600.0
 STAGE_TO_COOLANT_K_PER_W = 0.05
 DERATE_START_C = 150.0  # winding temperature where derating starts
 DERATE_END_C = 180.0  # winding temperature where no torque is left (insulation class H)
-COPPER_LOSS_FACTOR = 1.5  # 3/2 R i_q^2 in amplitude-invariant dq quantities
+COPPER_LOSS_FACTOR = DQ_POWER_FACTOR  # 3/2 R (i_d^2 + i_q^2) in amplitude-invariant dq
 
 # DBC ranges of the signals the inverter sends (clipped, as its signal conditioning does).
 _SPEED_RPM_MAX = 20000.0
@@ -149,7 +150,7 @@ class InverterEcu:
     def after_step(self, dt_s: float, motor_speed_radps: float) -> None:
         """Account the step the model just took (temperatures, speed for the status)."""
         self._motor_speed_radps = motor_speed_radps
-        copper_w = COPPER_LOSS_FACTOR * self._r_q * self.model.iq_a ** 2
+        copper_w = COPPER_LOSS_FACTOR * self._r_q * (self.model.iq_a ** 2 + self.model.id_a ** 2)
         stage_w = STAGE_LOSS_SHARE * abs(self.model.dc_voltage_v * self.model.dc_current_a)
         self.winding_c += dt_s * (copper_w - (self.winding_c - AMBIENT_C)
                                   / WINDING_TO_COOLANT_K_PER_W) / WINDING_HEAT_CAPACITY_J_PER_K

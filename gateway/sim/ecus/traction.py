@@ -28,8 +28,27 @@ Behaviour, after the paper's section 4.1:
   starts at minus the wheel's estimated road torque, so the first pressure is the one
   that stops the wheel's spin-up: ``p = (T_half - T_road_half) / G + kp e``.
 * MSR: a drive wheel running slower than the non-driven wheel by more than
-  ``msr_trigger_kph`` while the motor regenerates asks for a minimum torque. It
-  starts at 0 Nm (no regeneration) and rises only if the wheel stays locked.
+  ``msr_trigger_kph`` (at low speed: ``msr_trigger_slip`` by (9)) while the motor
+  regenerates starts the drag-torque controller. Its output is a *floor*, the least
+  motor torque allowed, and it may be negative: a partial regeneration limit, not an
+  on/off switch. A PI controller on the lock (brake) slip of the more locked drive
+  wheel drives it to the target slip, ``s v`` below the rear wheel by (9). The
+  integral starts at the estimated road torque (the regeneration the tyres carry
+  now), as the ASR integral does. The proportional part only lifts the floor (less
+  regeneration at once against a locking wheel), so the floor never drops in a step.
+  The floor lies between the driver's demand (never more regeneration than asked for)
+  and ``msr_max_nm`` (a small drive torque against drag, never propulsion). While the
+  wheel slips less than the target the floor falls towards the driver's demand at up
+  to ``msr_recovery_rate_nm_per_s``, but not below the estimated road torque less
+  ``msr_road_margin_nm``: regeneration the tyres cannot carry would only lock the
+  wheel again. The request ends, without a hold time, once the slip is back below the
+  target and the floor has reached the driver's demand (or the driver asks for
+  propulsion); the next lock starts it again from the road torque.
+* The gateway's answers bound the torque controllers (see :mod:`gateway.sim.ecus.esp`
+  for the conventions): no target above the maximum or below the minimum available
+  torque, and no integration away from the actual torque while the gateway reports
+  that the motor does not follow (``engine_follows`` False: LIMITED, or the request
+  not acknowledged yet), so nothing winds up that the motor cannot deliver.
 * Engine intervention unavailable (the ESP's degraded state): no torque or MSR
   requests; the brake paths keep working (brake-based traction control). As in a
   production ESP they only balance the drive wheels against each other: braking both
@@ -39,6 +58,7 @@ Behaviour, after the paper's section 4.1:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from gateway.sim.ecus.pi import PiController
@@ -86,7 +106,8 @@ class TractionTuning:
     # target: more torque would only go into that wheel's brake.
     recovery_rate_nm_per_s: float = 300.0
     recovery_band_kph: float = 0.2
-    # An intervention ends only after the controller has not limited for this long.
+    # An ASR or brake intervention ends only after its controller has not limited for
+    # this long (MSR ends without a hold, see the module docstring).
     release_hold_s: float = 0.3
     # One bar slows a braked front wheel by about 15 km/h/s; these gains give a loop
     # time constant near 0.1 s, slower than the hydraulics (15 ms lag, 400 bar/s).
@@ -104,8 +125,24 @@ class TractionTuning:
     # can do more, traction control needs far less).
     brake_max_bar: float = 100.0
     msr_trigger_kph: float = 4.0
-    msr_kp_nm_per_kph: float = 2.0
-    msr_ki_nm_per_kph_s: float = 20.0
+    # ... or, at lower speeds, this lock slip by (9): 4 km/h is 13 % at 30 km/h, past
+    # the tyre's peak, while 5 % keeps the wheel on the stable side at every speed.
+    msr_trigger_slip: float = 0.05
+    # The drive wheel answers a floor change as it answers an ASR torque change (same
+    # driveline), so the MSR loop has the torque path's gains.
+    msr_kp_nm_per_kph: float = 12.0
+    msr_ki_nm_per_kph_s: float = 40.0
+    # While the wheel slips less than the target the floor falls towards the driver's
+    # regeneration at this rate (Nm/s at the motor), full rate from
+    # msr_recovery_band_kph below the target, proportional inside it: regen comes back
+    # without re-locking the wheel (the integral alone, 40 Nm/(km/h s) on at most
+    # 3 km/h, is slower). The band is wider than the torque path's because
+    # a floor that overshoots locks the wheel, where an ASR limit only lets it spin.
+    msr_recovery_rate_nm_per_s: float = 150.0
+    msr_recovery_band_kph: float = 1.0
+    # How far (Nm) the floor may go below the estimated road torque while it descends:
+    # a probe for more grip, small against the 30 Nm a µ 0.1 road carries.
+    msr_road_margin_nm: float = 5.0
     # MSR asks for drag compensation only, never for propulsion.
     msr_max_nm: float = 30.0
 
@@ -128,7 +165,7 @@ class TractionDemand:
     fast_nm: float  # allowed motor torque, fast path (Nm); meaningful while asr_active
     slow_nm: float  # allowed motor torque, slow path (Nm)
     msr_active: bool
-    msr_nm: float  # minimum motor torque while msr_active (Nm, >= 0)
+    msr_nm: float  # floor of the motor torque while msr_active (Nm; < 0: a regen limit)
     brake_bar: Quad  # ESP brake pressure request per wheel (bar), rear always 0
     slip_speed_kph: tuple[float, float]  # front-left, front-right over the rear wheel
     target_slip_speed_kph: tuple[float, float]
@@ -184,8 +221,10 @@ class TractionController:
                                t.brake_max_bar,
                                integral_error_max=t.integral_error_max_kph))
             for _ in range(2))
+        # The floor's limits follow the driver's demand every cycle (see _msr_step).
         self._msr = _Path(PiController(t.msr_kp_nm_per_kph, t.msr_ki_nm_per_kph_s, 0.0,
-                                       t.msr_max_nm))
+                                       t.msr_max_nm,
+                                       integral_error_max=t.integral_error_max_kph))
 
     def target_slip_speed_kph(self, reference_kph: float) -> float:
         """Slip speed (km/h) at which the wheel has the target slip, at this vehicle speed.
@@ -195,14 +234,27 @@ class TractionController:
         s = self.tuning.target_slip
         return max(self.tuning.min_slip_speed_kph, s / (1.0 - s) * max(reference_kph, 0.0))
 
+    def target_lock_speed_kph(self, reference_kph: float) -> float:
+        """Lock speed (km/h) at which a braked wheel has the target slip at this speed.
+
+        Slip by (9) while braking is ``-dv / v``, so ``dv = s * v``.
+        """
+        s = self.tuning.target_slip
+        return max(self.tuning.min_slip_speed_kph, s * max(reference_kph, 0.0))
+
     def step(self, dt_s: float, wheel_kph: Quad, driver_nm: float, actual_nm: float,
-             engine_intervention: bool) -> TractionDemand:
+             engine_intervention: bool, *, min_torque_nm: float = -math.inf,
+             max_torque_nm: float = math.inf, engine_follows: bool = True) -> TractionDemand:
         """Advance the controllers by ``dt_s`` (s).
 
         ``wheel_kph``: the four wheel speeds (km/h). ``driver_nm``: the driver's torque
         demand, ``actual_nm``: the motor's actual torque, both at the motor shaft (Nm,
         as reported by the gateway). ``engine_intervention``: False in the ESP's
-        degraded state (brakes only).
+        degraded state (brakes only). ``min_torque_nm``/``max_torque_nm``: the torque
+        range the gateway has available now (Nm at the shaft); no target lies outside
+        it. ``engine_follows``: False while the gateway reports that the motor does not
+        follow the request (LIMITED, or not acknowledged): the integrals then hold
+        instead of winding up.
         """
         t = self.tuning
         slip = (wheel_kph.fl - wheel_kph.rl, wheel_kph.fr - wheel_kph.rr)
@@ -212,8 +264,12 @@ class TractionController:
         self._estimate_road_torque(dt_s, 0.5 * (wheel_kph.fl + wheel_kph.fr), actual_nm)
         if engine_intervention:
             fast_nm, slow_nm = self._torque_step(dt_s, slip, target, spinning,
-                                                 driver_nm=driver_nm, actual_nm=actual_nm)
-            msr_nm = self._msr_step(dt_s, wheel_kph, target, driver_nm, actual_nm)
+                                                 driver_nm=driver_nm, actual_nm=actual_nm,
+                                                 max_torque_nm=max_torque_nm,
+                                                 engine_follows=engine_follows)
+            msr_nm = self._msr_step(dt_s, wheel_kph, driver_nm, actual_nm,
+                                    lowest_nm=min_torque_nm, highest_nm=max_torque_nm,
+                                    engine_follows=engine_follows)
         else:
             self._torque.stop()
             self._msr.stop()
@@ -246,21 +302,25 @@ class TractionController:
 
     def _torque_step(self, dt_s: float, slip: tuple[float, float],
                      target: tuple[float, float], spinning: tuple[bool, bool],
-                     *, driver_nm: float, actual_nm: float) -> tuple[float, float]:
+                     *, driver_nm: float, actual_nm: float, max_torque_nm: float,
+                     engine_follows: bool) -> tuple[float, float]:
         t = self.tuning
         path = self._torque
         demand = max(driver_nm, 0.0)
+        # A torque target above what the motor has available is no target at all, and an
+        # integral above it would wind up: the gateway's maximum bounds both.
+        ceiling = min(demand, max(max_torque_nm, 0.0))
         mean_slip = 0.5 * (slip[0] + slip[1])
         if not path.active:
             both = (spinning[0] and spinning[1]) or mean_slip > t.trigger_kph
             if not (both and demand > 0.0):
                 return demand, demand
-            path.pi.set_limits(0.0, demand)
+            path.pi.set_limits(0.0, ceiling)
             path.start(min(max(self._road_nm, 0.0), max(actual_nm, 0.0)))
         if demand <= 0.0:  # the driver lifted off: nothing left to reduce
             path.stop()
             return demand, demand
-        path.pi.set_limits(0.0, demand)
+        path.pi.set_limits(0.0, ceiling)
         # The slower drive wheel is the one with grip; the faster one is the brakes' job.
         # A wheel the ESP is braking says nothing about the torque: its low slip is the
         # brake's doing, and regulating on it would drive the torque up to full demand.
@@ -272,12 +332,17 @@ class TractionController:
         gain = self._low_speed_gain(target)
         before = path.pi.integral
         path.pi.step(-error * gain, dt_s)
+        if not engine_follows and path.pi.integral < before:
+            # The motor stays above the limit: lowering it further only winds up.
+            path.pi.reset(before)
         if error < 0.0 and not self._brake_lagging:
             ramp = t.recovery_rate_nm_per_s * dt_s * min(-error / t.recovery_band_kph, 1.0)
             if path.pi.integral < before + ramp:
                 path.pi.reset(before + ramp)
         slow = path.pi.integral
-        fast = min(max(slow - t.torque_kp_nm_per_kph * error, 0.0), demand)
+        # The fast path only ever cuts below the slow one (VW keeps fast <= slow), also
+        # while the torque recovers: there the slow path alone leads the torque back.
+        fast = min(max(slow - t.torque_kp_nm_per_kph * max(error, 0.0), 0.0), slow)
         path.hold_release(limiting=fast < demand or error > 0.0, dt_s=dt_s,
                           hold_s=t.release_hold_s)
         if not path.active:
@@ -328,21 +393,53 @@ class TractionController:
         self._brake_lagging = lagging
         return out[0], out[1]
 
-    def _msr_step(self, dt_s: float, wheel_kph: Quad, target: tuple[float, float],
-                  driver_nm: float, actual_nm: float) -> float:
+    def _msr_step(self, dt_s: float, wheel_kph: Quad, driver_nm: float, actual_nm: float,
+                  *, lowest_nm: float, highest_nm: float, engine_follows: bool) -> float:
         t = self.tuning
         path = self._msr
         lock = (wheel_kph.rl - wheel_kph.fl, wheel_kph.rr - wheel_kph.fr)
         regenerating = actual_nm < 0.0 or driver_nm < 0.0
-        if not path.active:
-            if not (regenerating and max(lock) > t.msr_trigger_kph):
-                return 0.0
-            path.start(0.0)
         if driver_nm > 0.0:  # the driver asks for propulsion: no drag to compensate
             path.stop()
             return 0.0
-        error = max(lock[0] - target[0], lock[1] - target[1])
-        msr_nm = path.pi.step(error, dt_s)
-        path.hold_release(limiting=error > 0.0 or msr_nm > 0.0, dt_s=dt_s,
-                          hold_s=t.release_hold_s)
-        return msr_nm if path.active else 0.0
+        # Never more regeneration than the driver asks for or the motor has, never more
+        # drive torque than drag compensation needs or the motor has.
+        deepest = max(driver_nm, lowest_nm)
+        path.pi.set_limits(min(deepest, t.msr_max_nm),
+                           max(min(t.msr_max_nm, highest_nm), deepest))
+        if not path.active:
+            trigger = [max(t.min_slip_speed_kph,
+                           min(t.msr_trigger_kph, t.msr_trigger_slip * max(rear, 0.0)))
+                       for rear in (wheel_kph.rl, wheel_kph.rr)]
+            if not (regenerating and (lock[0] > trigger[0] or lock[1] > trigger[1])):
+                return 0.0
+            path.start(self._road_nm)  # the regeneration the tyres carry now
+        error = max(lock[0] - self.target_lock_speed_kph(wheel_kph.rl),
+                    lock[1] - self.target_lock_speed_kph(wheel_kph.rr))
+        before = path.pi.integral
+        path.pi.step(error, dt_s)
+        if not engine_follows and path.pi.integral > before:
+            # The motor regenerates more than the floor allows: raising it only winds up.
+            path.pi.reset(before)
+        if error < 0.0:
+            band = min(-error / t.msr_recovery_band_kph, 1.0)
+            ramp = t.msr_recovery_rate_nm_per_s * dt_s * band
+            if path.pi.integral > before - ramp:
+                path.pi.reset(before - ramp)
+            # Regeneration the tyres do not carry only decelerates the wheel into the
+            # next lock: the floor descends no further than the road torque estimate
+            # allows (while the tyres carry more, the estimate follows the torque down).
+            carried = min(before, self._road_nm - t.msr_road_margin_nm)
+            if path.pi.integral < carried:
+                path.pi.reset(carried)
+        pi = path.pi
+        # The proportional part only ever lifts the floor (less regeneration, at once,
+        # against a locking wheel); regeneration comes back through the integral alone,
+        # at the recovery rate, so the floor never drops in a step.
+        floor = min(pi.integral + t.msr_kp_nm_per_kph * max(error, 0.0), pi.out_max)
+        if error <= 0.0 and floor <= pi.out_min:
+            # The slip is back and the floor has reached the driver's regeneration: the
+            # limit no longer limits, so the request ends here, without a hold.
+            path.stop()
+            return 0.0
+        return floor

@@ -61,7 +61,7 @@ class SimVehicle:
         self.setup = setup
         self.model = VehicleModel(params, setup.initial_speed_mps, x_m=setup.start_x_m)
         self.esp = EspEcu(esp_tuning or EspTuning.for_vehicle(params), yaw_controller)
-        self.vcu = Vcu(map_cfg)
+        self.vcu = Vcu(map_cfg, setup.vcu_tuning)
         self.inverter = InverterEcu(self.model.inverter, params.motor)
         self.driver = setup.driver
         self.command = DriverCommand(0.0, 0.0, 0.0)

@@ -7,14 +7,14 @@
 
 (12) is linear with constant coefficients over one step, so it is integrated exactly
 (zero-order hold on V_q and w_m): i(t + dt) = a i + (1 - a) (V_q - K_b w_m) / R_q with
-a = exp(-R_q dt / L_q). The electrical time constant L_q / R_q (6.7 ms here) is longer than
+a = exp(-R_q dt / L_q). The electrical time constant L_q / R_q (11.7 ms here) is longer than
 the 1 ms step, but the exact form needs no such assumption.
 
-Field weakening: (12) has no d axis. Above the speed where K_b w_m would exceed the
-voltage the inverter can apply, a real drive injects negative d-axis current that lowers
-the q-axis back-EMF; this is represented by capping the back-EMF term at a fraction of
-the available voltage (:func:`effective_back_emf_v`). Torque above base speed is bounded by
-the speed-torque map, as in the real drive.
+Field weakening: above the speed where the back-EMF K_b w_m would exceed the voltage the
+inverter can apply, the drive injects a negative d-axis current, and the back-EMF term of
+(12) becomes K_b w_m + w_e L_d i_d (amplitude-invariant dq, :mod:`gateway.core.motor_equations`
+holds the convention and the closed form the simulated inverter uses). Torque above base
+speed is bounded by the speed-torque map, as in the real drive.
 """
 
 from __future__ import annotations
@@ -42,18 +42,6 @@ def steady_state_voltage_v(
 ) -> float:
     """V_q (V) that holds i_q constant at motor speed w_m: R_q i_q + K_b w_m, (12) at di/dt = 0."""
     return resistance_ohm * iq_a + back_emf_v_s_per_rad * speed_radps
-
-
-def effective_back_emf_v(
-    speed_radps: float, back_emf_v_s_per_rad: float, field_weakening_limit_v: float
-) -> float:
-    """q-axis back-EMF (V) with field weakening: K_b w_m, capped in magnitude at the limit."""
-    emf = back_emf_v_s_per_rad * speed_radps
-    if emf > field_weakening_limit_v:
-        return field_weakening_limit_v
-    if emf < -field_weakening_limit_v:
-        return -field_weakening_limit_v
-    return emf
 
 
 def drive_torque_nm(

@@ -112,6 +112,8 @@ class ScenarioSetup:
     driver: DriverProgram
     settings: Mapping[str, float | str] = field(default_factory=dict)  # for summary.json
     start_x_m: float = 0.0  # earth-fixed x of the centre of gravity at the start
+    # The VCU's calibration for this run (None: the default pedal map and coast regen).
+    vcu_tuning: VcuTuning | None = None
 
 
 class Scenario(Protocol):
