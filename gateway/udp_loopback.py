@@ -27,6 +27,14 @@ and every datagram costs the caller another wake-up of its event loop. With
 ``timeout=0`` the socket is read without ``select`` (``MSG_DONTWAIT``), one system call per
 datagram instead of two. What a bus returns is the same: the frames that match its
 filters, in order.
+
+Every datagram is checked field by field before it becomes a ``can.Message``
+(:func:`decode_datagram`: exactly python-can's fields, booleans for the flags, an integer
+identifier within 11 or 29 bits, bytes for the data, a DLC that matches it, FD-only flags
+only on FD frames). Anything else is dropped and counted (``malformed_datagrams``, per
+reason in ``malformed_reasons``); nothing a peer sends makes ``recv`` raise. Error frames
+pass the acceptance filters as on SocketCAN, where python-can subscribes to every error
+class: their identifier holds error classes, not a message identifier.
 """
 
 from __future__ import annotations
@@ -40,13 +48,14 @@ import sys
 import time
 
 import can
+import msgpack
 from can.interfaces.udp_multicast.bus import (
     SO_TIMESTAMPNS,
     WSAEINVAL,
     GeneralPurposeUdpMulticastBus,
     UdpMulticastBus,
 )
-from can.interfaces.udp_multicast.utils import is_msgpack_installed, unpack_message
+from can.interfaces.udp_multicast.utils import is_msgpack_installed
 from can.typechecking import AutoDetectedConfig, CanFilters
 
 __all__ = [
@@ -56,7 +65,9 @@ __all__ = [
     "LOOPBACK_DEVICE",
     "MULTICAST_TTL_HOST_ONLY",
     "LoopbackMulticastSocket",
+    "MalformedDatagramError",
     "UdpLoopbackBus",
+    "decode_datagram",
     "parse_group",
 ]
 
@@ -79,9 +90,123 @@ _IP_MULTICAST_ALL = 49
 _IS_LINUX = sys.platform == "linux"
 # One recv call skips at most this many unwanted datagrams before it returns to its caller
 # (which then calls again while its timeout lasts): a flood of foreign frames cannot hold
-# an event-loop callback for long. 256 datagrams take about 2 ms.
-MAX_SKIPPED_PER_RECV = 256
+# an event-loop callback for long. 64 datagrams take about 0.5 ms.
+MAX_SKIPPED_PER_RECV = 64
 NS_PER_S = 1_000_000_000
+# Identifier ranges of can.Message: 11-bit standard, 29-bit extended.
+MAX_STANDARD_ID = 0x7FF
+MAX_EXTENDED_ID = 0x1FFFFFFF
+MAX_CLASSIC_DATA_BYTES = 8
+# The payload lengths a CAN FD frame can have (ISO 11898-1 DLC 0..15).
+FD_DATA_LENGTHS = frozenset({0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64})
+# Exactly the keys python-can's pack_message writes; anything else is not one of its frames.
+DATAGRAM_FIELDS = frozenset({
+    "timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame",
+    "channel", "dlc", "data", "is_fd", "bitrate_switch", "error_state_indicator",
+})
+# A reason's detail quotes at most this much of what a peer sent (it goes to a debug log).
+MAX_DETAIL_CHARS = 80
+_FLAG_FIELDS = ("is_extended_id", "is_remote_frame", "is_error_frame", "is_fd",
+                "bitrate_switch", "error_state_indicator")
+
+
+class MalformedDatagramError(ValueError):
+    """A datagram on the group that is not a well-formed python-can frame; ``reason`` says why.
+
+    The reasons are a small fixed set (they key the bus's per-reason counts).
+    """
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        self.reason = reason
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+
+
+def decode_datagram(data: bytes, *, timestamp: float, is_rx: bool) -> can.Message:
+    """Turn one datagram into a :class:`can.Message`, checking every field first.
+
+    A well-formed datagram is a msgpack map with exactly python-can's fields: booleans for
+    the flags, an integer identifier within 11 or 29 bits, bytes for the data, a DLC equal
+    to the data length (classic: at most 8; FD: one of the FD lengths; remote: no data and
+    a DLC of at most 8), FD-only flags only on FD frames, and no remote error or remote FD
+    frame. The sender's timestamp is replaced by ``timestamp`` (the receive time, s).
+
+    :raises MalformedDatagramError: naming the first field that is wrong
+    """
+    try:
+        obj = msgpack.unpackb(data, raw=False)
+    except Exception as exc:  # noqa: BLE001 - msgpack raises many types (format, depth, UTF-8)
+        raise MalformedDatagramError("not msgpack", type(exc).__name__) from None
+    if not isinstance(obj, dict):
+        raise MalformedDatagramError("not a map", type(obj).__name__)
+    keys = set(obj)
+    if keys != DATAGRAM_FIELDS:
+        missing = DATAGRAM_FIELDS - keys
+        if missing:
+            raise MalformedDatagramError("missing field", ", ".join(sorted(missing)))
+        unknown = sorted(map(repr, keys - DATAGRAM_FIELDS))
+        raise MalformedDatagramError("unknown field", ", ".join(unknown)[:MAX_DETAIL_CHARS])
+    flags, arbitration_id, dlc, payload, channel = _typed_fields(obj)
+    _check_shape(flags, dlc, payload)
+    try:
+        return can.Message(timestamp=timestamp, arbitration_id=arbitration_id,
+                           is_extended_id=flags["is_extended_id"],
+                           is_remote_frame=flags["is_remote_frame"],
+                           is_error_frame=flags["is_error_frame"], channel=channel, dlc=dlc,
+                           data=payload, is_fd=flags["is_fd"], is_rx=is_rx,
+                           bitrate_switch=flags["bitrate_switch"],
+                           error_state_indicator=flags["error_state_indicator"], check=True)
+    except (TypeError, ValueError) as exc:  # python-can's own checks, should ours miss one
+        raise MalformedDatagramError("refused by can.Message", str(exc)) from None
+
+
+def _typed_fields(obj: dict[str, object]) -> tuple[dict[str, bool], int, int, bytes,
+                                                  str | int | None]:
+    """Check each field's type and the identifier's range (raises MalformedDatagramError)."""
+    flags = {}
+    for name in _FLAG_FIELDS:
+        value = obj[name]
+        if type(value) is not bool:
+            raise MalformedDatagramError("flag not a boolean", name)
+        flags[name] = value
+    arbitration_id, dlc, payload = obj["arbitration_id"], obj["dlc"], obj["data"]
+    if type(arbitration_id) is not int:
+        raise MalformedDatagramError("identifier not an integer", type(arbitration_id).__name__)
+    limit = MAX_EXTENDED_ID if flags["is_extended_id"] else MAX_STANDARD_ID
+    if not 0 <= arbitration_id <= limit:
+        raise MalformedDatagramError("identifier out of range", hex(arbitration_id))
+    if type(dlc) is not int:
+        raise MalformedDatagramError("dlc not an integer", type(dlc).__name__)
+    if type(payload) is not bytes:
+        raise MalformedDatagramError("data not bytes", type(payload).__name__)
+    stamp = obj["timestamp"]
+    if type(stamp) not in (int, float):
+        raise MalformedDatagramError("timestamp not a number", type(stamp).__name__)
+    channel = obj["channel"]
+    if channel is not None and type(channel) not in (str, int):
+        raise MalformedDatagramError("channel not a string or integer", type(channel).__name__)
+    assert channel is None or isinstance(channel, str | int)
+    return flags, arbitration_id, dlc, payload, channel
+
+
+def _check_shape(flags: dict[str, bool], dlc: int, payload: bytes) -> None:
+    """Check the length and flag rules of a CAN frame (raises MalformedDatagramError)."""
+    fd = flags["is_fd"]
+    if not fd and (flags["bitrate_switch"] or flags["error_state_indicator"]):
+        raise MalformedDatagramError("FD flag on a classic frame")
+    if flags["is_remote_frame"]:
+        if flags["is_error_frame"] or fd:
+            raise MalformedDatagramError("remote frame that is also an error or FD frame")
+        if payload or not 0 <= dlc <= MAX_CLASSIC_DATA_BYTES:
+            raise MalformedDatagramError("remote frame with data or a DLC above 8")
+        return
+    if dlc != len(payload):
+        raise MalformedDatagramError("dlc differs from the data length",
+                                     f"{dlc} != {len(payload)}")
+    if fd:
+        if len(payload) not in FD_DATA_LENGTHS:
+            raise MalformedDatagramError("data length not an FD length", str(len(payload)))
+    elif len(payload) > MAX_CLASSIC_DATA_BYTES:
+        raise MalformedDatagramError("classic frame longer than 8 bytes", str(len(payload)))
 
 
 def parse_group(channel: object) -> ipaddress.IPv4Address:
@@ -302,6 +427,8 @@ class UdpLoopbackBus(UdpMulticastBus):
         self.channel_info = f"udp_loopback {group}:{port} on {LOOPBACK_DEVICE.decode()}"
         #: Datagrams on the group that were not python-can frames (dropped, counted).
         self.malformed_datagrams = 0
+        #: The same, per reason (a fixed set of :class:`MalformedDatagramError` reasons).
+        self.malformed_reasons: dict[str, int] = {}
         # UdpMulticastBus.__init__ is skipped on purpose: it opens the stock socket, which
         # joins and sends on the default interface. BusABC.__init__ applies the filters.
         can.BusABC.__init__(self, str(group), can_filters=can_filters, **kwargs)
@@ -332,31 +459,37 @@ class UdpLoopbackBus(UdpMulticastBus):
         return None, False
 
     def _accept(self, data: bytes, sender: tuple[str, int], timestamp: float) -> can.Message | None:
-        """Unpack ``data`` if this bus wants the frame, else return None.
+        """Unpack ``data`` if this bus wants the frame, else return None; never raises.
 
-        Wanted: not an own frame (unless asked for), well formed, FD only on an FD bus,
-        and passing the acceptance filters.
+        Wanted: not an own frame (unless asked for), well formed (:func:`decode_datagram`),
+        FD only on an FD bus, and passing the acceptance filters. Error frames are not
+        subject to the identifier filters, as on SocketCAN (python-can subscribes a
+        socketcan bus to every error class): their identifier carries error classes, not a
+        message identifier.
         """
         own = sender == self.own_address
         if own and not self._receive_own_messages:
             return None
         try:
-            message = unpack_message(
-                data, replace={"timestamp": timestamp, "is_rx": not own}, check=True
-            )
-        except Exception as error:  # noqa: BLE001 - msgpack and Message raise many types
+            message = decode_datagram(data, timestamp=timestamp, is_rx=not own)
+        except MalformedDatagramError as error:
             # A foreign datagram on the group must not stop the reader (a Notifier thread
-            # ends on the first exception); it is counted and dropped.
-            self.malformed_datagrams += 1
-            level = logging.WARNING if self.malformed_datagrams == 1 else logging.DEBUG
-            log.log(level, "dropped malformed datagram #%d from %s: %s",
-                    self.malformed_datagrams, sender, error)
+            # ends on the first exception, a loop reader callback would raise into the
+            # loop); it is counted and dropped.
+            self._count_malformed(error.reason, sender, str(error))
             return None
         if self._can_protocol is not can.CanProtocol.CAN_FD and message.is_fd:
             return None
-        if not self._matches_filters(message):
+        if not message.is_error_frame and not self._matches_filters(message):
             return None
         return message
+
+    def _count_malformed(self, reason: str, sender: tuple[str, int], detail: str) -> None:
+        self.malformed_datagrams += 1
+        self.malformed_reasons[reason] = self.malformed_reasons.get(reason, 0) + 1
+        level = logging.WARNING if self.malformed_datagrams == 1 else logging.DEBUG
+        log.log(level, "dropped malformed datagram #%d from %s: %s",
+                self.malformed_datagrams, sender, detail)
 
     @staticmethod
     def _detect_available_configs() -> list[AutoDetectedConfig]:

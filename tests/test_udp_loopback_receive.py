@@ -122,3 +122,18 @@ def test_recv_with_timeout_still_waits_and_filters(
     got = rx.recv(timeout=2.0)
     assert got is not None
     assert got.arbitration_id == 0x100
+
+
+def test_error_frames_pass_the_identifier_filters(
+        tx_rx: tuple[UdpLoopbackBus, UdpLoopbackBus]) -> None:
+    """As on SocketCAN: an error frame's identifier holds classes, the id filters skip it."""
+    tx, rx = tx_rx
+    tx.send(can.Message(arbitration_id=0x088, is_extended_id=False, is_error_frame=True,
+                        data=bytes(8)))
+    tx.send(_msg(0x101))  # a data frame the filter drops
+    got = rx.recv(timeout=2.0)
+    assert got is not None
+    assert got.is_error_frame
+    assert got.arbitration_id == 0x088
+    time.sleep(SETTLE_S)
+    assert rx.recv(timeout=0) is None

@@ -6,21 +6,33 @@ ends, however many re-open attempts it takes. It ends only when a frame has been
 successfully on the re-opened bus: on SocketCAN, binding to an interface that is down
 succeeds, so a successful open alone proves nothing.
 
+Error frames are decoded by the kernel's error classes (``linux/can/error.h``: the classes
+in the identifier, the details in the data bytes). Only a bus-off, the one controller
+state in which it may not send, starts an episode and re-opens the bus. Every other class
+(bus and protocol errors, error warning and passive, no ACK, lost arbitration,
+transceiver, restarted) is counted per class and reported as :class:`BusErrorFrame`. A
+frame that no controller can have made (29-bit, short, undefined classes, or sent by a
+process on this host) reports nothing and is counted apart: on a vcan, or on udp_loopback,
+any process can put an "error frame" on the bus.
+
 Nothing here blocks the event loop: sends use ``timeout=0`` (a full buffer is an error,
-never a wait), receiving is driven by :class:`SupervisedNotifier`, and tearing down a bus
-whose receive thread must be joined happens in a worker thread.
+never a wait), receiving is driven by :class:`SupervisedNotifier`, which cannot raise
+into the loop and reads for a bounded time per wake-up, and tearing down a bus whose
+receive thread must be joined happens in a worker thread.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from enum import StrEnum
+from enum import IntFlag, StrEnum
 
 import can
+from can.notifier import MessageRecipient
 
 # Re-open backoff: first retry after 100 ms (a bus-off restart takes the controller about
 # that long), doubling up to 5 s so a missing interface costs a few syscalls a second at most.
@@ -31,13 +43,144 @@ BACKOFF_MAX_S = 5.0
 # up at this interval to notice a stop; joining it waits at most this long plus margin.
 NOTIFIER_THREAD_TIMEOUT_S = 0.1
 NOTIFIER_JOIN_TIMEOUT_S = 1.0
-# SocketCAN error frame class bit for bus-off (linux/can/error.h CAN_ERR_BUSOFF).
-CAN_ERR_BUSOFF = 0x00000040
 # A readable descriptor is drained of up to this many frames per event-loop wake-up: a burst
 # (the frames several ECUs send in the same millisecond, the backlog after the machine did
 # not run us for a while) costs one loop iteration, not one per frame, and a flood still
 # yields to the cyclic task between batches. 32 frames take well under a millisecond.
 MAX_FRAMES_PER_WAKEUP = 32
+# ... and for at most this long: under a flood a single read can cost more than usual (the
+# bus skips unwanted datagrams inside it), so the count alone does not bound the time the
+# cyclic task waits behind the reader. 1 ms of a 10 ms cycle.
+READ_BUDGET_PER_WAKEUP_S = 0.001
+# linux/can/error.h: an error frame is CAN_ERR_DLC bytes long, its identifier (in the
+# 11-bit format, never CAN_EFF_FLAG) carries the error classes, its data the details.
+CAN_ERR_DLC = 8
+
+log = logging.getLogger(__name__)
+
+
+class ErrorClass(IntFlag):
+    """Error classes in a SocketCAN error frame's identifier (linux/can/error.h)."""
+
+    TX_TIMEOUT = 0x001  # CAN_ERR_TX_TIMEOUT: the driver timed out a transmission
+    LOSTARB = 0x002  # CAN_ERR_LOSTARB: lost arbitration (bit in data[0])
+    CRTL = 0x004  # CAN_ERR_CRTL: controller status in data[1]
+    PROT = 0x008  # CAN_ERR_PROT: protocol violation (type data[2], location data[3])
+    TRX = 0x010  # CAN_ERR_TRX: transceiver status in data[4]
+    ACK = 0x020  # CAN_ERR_ACK: no acknowledge on a transmission
+    BUSOFF = 0x040  # CAN_ERR_BUSOFF: the controller went bus-off
+    BUSERROR = 0x080  # CAN_ERR_BUSERROR: a bus error (may flood)
+    RESTARTED = 0x100  # CAN_ERR_RESTARTED: the controller restarted after bus-off
+    CNT = 0x200  # CAN_ERR_CNT: TX error counter in data[6], RX error counter in data[7]
+
+
+KNOWN_ERROR_CLASSES = 0x3FF  # every class the kernel defines
+
+
+class ControllerStatus(IntFlag):
+    """data[1] of a CAN_ERR_CRTL error frame (linux/can/error.h CAN_ERR_CRTL_*)."""
+
+    RX_OVERFLOW = 0x01
+    TX_OVERFLOW = 0x02
+    RX_WARNING = 0x04
+    TX_WARNING = 0x08
+    RX_PASSIVE = 0x10
+    TX_PASSIVE = 0x20
+    ACTIVE = 0x40  # back to error active
+
+
+class ControllerState(StrEnum):
+    """The CAN controller's fault-confinement state, as its error frames report it."""
+
+    ACTIVE = "error_active"
+    WARNING = "error_warning"  # an error counter reached 96: sending still allowed
+    PASSIVE = "error_passive"  # an error counter above 127: sending still allowed
+    BUS_OFF = "bus_off"  # TX error counter above 255: the controller may not send
+
+
+@dataclass(frozen=True, slots=True)
+class ErrorFrame:
+    """A decoded SocketCAN error frame: classes from the identifier, details from the data."""
+
+    classes: ErrorClass
+    controller: ControllerStatus  # meaningful with ErrorClass.CRTL
+    protocol_type: int  # data[2] with ErrorClass.PROT (CAN_ERR_PROT_* bits)
+    protocol_location: int  # data[3] with ErrorClass.PROT (CAN_ERR_PROT_LOC_*)
+    transceiver: int  # data[4] with ErrorClass.TRX (CAN_ERR_TRX_*)
+    tx_errors: int | None  # data[6] with ErrorClass.CNT
+    rx_errors: int | None  # data[7] with ErrorClass.CNT
+
+    @property
+    def forbids_sending(self) -> bool:
+        """The controller may not send: only bus-off (error passive still sends)."""
+        return ErrorClass.BUSOFF in self.classes
+
+    @property
+    def state(self) -> ControllerState | None:
+        """The controller state this frame reports, None when it reports none."""
+        if ErrorClass.BUSOFF in self.classes:
+            return ControllerState.BUS_OFF
+        if ErrorClass.RESTARTED in self.classes:
+            return ControllerState.ACTIVE
+        if ErrorClass.CRTL not in self.classes:
+            return None
+        return _controller_state(self.controller)
+
+    def describe(self) -> str:
+        """Class names and the details that go with them, for logs."""
+        parts = [str(self.classes.name)]
+        if ErrorClass.CRTL in self.classes:
+            parts.append(f"controller={self.controller.name or 'unspecified'}")
+        if ErrorClass.PROT in self.classes:
+            parts.append(f"protocol=0x{self.protocol_type:02x}@0x{self.protocol_location:02x}")
+        if ErrorClass.TRX in self.classes:
+            parts.append(f"transceiver=0x{self.transceiver:02x}")
+        if self.tx_errors is not None:
+            parts.append(f"tec={self.tx_errors} rec={self.rx_errors}")
+        return " ".join(parts)
+
+
+def _controller_state(crtl: ControllerStatus) -> ControllerState | None:
+    if crtl & (ControllerStatus.RX_PASSIVE | ControllerStatus.TX_PASSIVE):
+        return ControllerState.PASSIVE
+    if crtl & (ControllerStatus.RX_WARNING | ControllerStatus.TX_WARNING):
+        return ControllerState.WARNING
+    if crtl & ControllerStatus.ACTIVE:
+        return ControllerState.ACTIVE
+    return None  # buffer overflows only: no change of state
+
+
+def decode_error_frame(msg: can.Message) -> ErrorFrame | str:
+    """Decode an error frame as the kernel makes it; a string says why ``msg`` is not one.
+
+    A controller's error frame has the 11-bit format with only defined class bits set,
+    CAN_ERR_DLC data bytes, is neither remote nor FD, and was received (not sent by a
+    process on this host: SocketCAN marks those, python-can reports ``is_rx=False``).
+    Anything else carries no controller state (a forged or garbled frame).
+    """
+    if msg.is_extended_id:
+        return "29-bit identifier (a controller's error frame has none)"
+    if msg.is_remote_frame or msg.is_fd:
+        return "remote or FD error frame"
+    if not msg.is_rx:
+        return "sent by a process on this host"
+    classes = msg.arbitration_id
+    if classes == 0 or classes & ~KNOWN_ERROR_CLASSES:
+        return f"undefined error classes 0x{classes:x}"
+    data = bytes(msg.data)
+    if msg.dlc != CAN_ERR_DLC or len(data) != CAN_ERR_DLC:
+        return f"DLC {msg.dlc} (an error frame has {CAN_ERR_DLC})"
+    cls = ErrorClass(classes)
+    counters = ErrorClass.CNT in cls
+    return ErrorFrame(
+        classes=cls,
+        controller=ControllerStatus(data[1] & 0x7F),
+        protocol_type=data[2],
+        protocol_location=data[3],
+        transceiver=data[4],
+        tx_errors=data[6] if counters else None,
+        rx_errors=data[7] if counters else None,
+    )
 
 
 class BusFaultKind(StrEnum):
@@ -107,7 +250,21 @@ class BusRetry:
     retry_in_s: float
 
 
-BusEvent = BusDown | BusUp | BusRetry
+@dataclass(frozen=True, slots=True)
+class BusErrorFrame:
+    """An error frame was received (every one; the log rate-limits them).
+
+    ``frame`` is None when it was not a controller's error frame (``detail`` says why);
+    ``state`` is the controller state it left the bus in.
+    """
+
+    frame: ErrorFrame | None
+    detail: str
+    state: ControllerState
+    total: int  # error frames received on this service's buses so far
+
+
+BusEvent = BusDown | BusUp | BusRetry | BusErrorFrame
 
 
 class SupervisedNotifier(can.Notifier):
@@ -119,24 +276,57 @@ class SupervisedNotifier(can.Notifier):
     as python-can already does for its thread-based reader, and the descriptor is dropped.
 
     Upstream reads one frame per readable event; here the callback reads what is queued,
-    up to :data:`MAX_FRAMES_PER_WAKEUP` frames, in order, and stops early when a listener
-    stopped this notifier (a bus-off frame takes the bus down).
+    up to :data:`MAX_FRAMES_PER_WAKEUP` frames and :data:`READ_BUDGET_PER_WAKEUP_S` of
+    ``clock`` time, in order, and stops early when a listener stopped this notifier (a
+    bus-off frame takes the bus down). What is left stays readable for the next wake-up.
+    It does not stop for a due cycle: the cycle needs what arrived before its deadline.
+
+    Nothing raises into the event loop: any exception of ``recv`` is a receive failure
+    (the listeners' ``on_error``), and an exception of a listener drops that frame only
+    (counted in :attr:`listener_errors`, the first one logged as a warning).
     """
 
+    def __init__(self, bus: can.BusABC, listeners: Iterable[MessageRecipient],
+                 timeout: float = 1.0,
+                 loop: asyncio.AbstractEventLoop | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._clock = clock
+        self.listener_errors = 0
+        super().__init__(bus, listeners, timeout=timeout, loop=loop)
+
     def _on_message_available(self, bus: can.BusABC) -> None:
+        start_s = self._clock()
         try:
             for _ in range(MAX_FRAMES_PER_WAKEUP):
                 msg = bus.recv(0)
                 if msg is None:
                     return
                 self._on_message_received(msg)
-                if self.stopped:
+                if self.stopped or self._clock() - start_s >= READ_BUDGET_PER_WAKEUP_S:
                     return
-        except (can.CanError, OSError, ValueError) as exc:
-            with contextlib.suppress(NotImplementedError, OSError, ValueError):
+        except Exception as exc:  # noqa: BLE001 - whatever recv raises is a receive failure
+            with contextlib.suppress(Exception):
                 if self._loop is not None:
                     self._loop.remove_reader(bus.fileno())
-            self._on_error(exc)
+            try:
+                self._on_error(exc)
+            except Exception:  # noqa: BLE001 - a listener's handler failed (its bug)
+                self._listener_failed()
+
+    def _on_message_received(self, msg: can.Message) -> None:
+        # Also the thread reader's entry point (through call_soon_threadsafe), so this is
+        # where a listener's exception is stopped for every kind of bus.
+        for callback in self.listeners:
+            try:
+                callback(msg)
+            except Exception:  # noqa: BLE001 - one bad frame must not reach the loop
+                self._listener_failed()
+
+    def _listener_failed(self) -> None:
+        self.listener_errors += 1
+        level = logging.WARNING if self.listener_errors == 1 else logging.DEBUG
+        log.log(level, "a receive listener raised (frame dropped, %d so far)",
+                self.listener_errors, exc_info=True)
 
 
 def uses_file_descriptor(bus: can.BusABC) -> bool:
@@ -203,6 +393,11 @@ class BusSupervisor:
         self.sends_dropped = 0
         self.sends_ok = 0
         self.error_frames = 0
+        #: Error frames per class (a frame with several classes counts in each), and the
+        #: ones that were not a controller's error frame.
+        self.error_classes: dict[ErrorClass, int] = dict.fromkeys(ErrorClass, 0)
+        self.error_frames_malformed = 0
+        self.controller_state = ControllerState.ACTIVE
 
     @property
     def up(self) -> bool:
@@ -244,15 +439,37 @@ class BusSupervisor:
         return True
 
     def handle_received(self, generation: int, msg: can.Message) -> None:
-        """Forward a data frame of the current bus; a bus-off error frame starts an episode."""
+        """Forward a data frame of the current bus; error frames are decoded and counted.
+
+        Only a controller's error frame that reports bus-off (the one state in which it may
+        not send) starts an episode and re-opens the bus; every other error frame is
+        counted per class and reported as :class:`BusErrorFrame`.
+        """
         if generation != self._generation or self._bus is None:
             return
         if msg.is_error_frame:
-            self.error_frames += 1
-            if msg.arbitration_id & CAN_ERR_BUSOFF:
-                self.report_fault(BusFaultKind.BUS_OFF, "controller reported bus-off", generation)
+            self._handle_error_frame(generation, msg)
             return
         self._on_frame(msg)
+
+    def _handle_error_frame(self, generation: int, msg: can.Message) -> None:
+        self.error_frames += 1
+        decoded = decode_error_frame(msg)
+        if isinstance(decoded, str):
+            self.error_frames_malformed += 1
+            self._on_event(BusErrorFrame(None, decoded, self.controller_state, self.error_frames))
+            return
+        for cls in ErrorClass:
+            if cls in decoded.classes:
+                self.error_classes[cls] += 1
+        state = decoded.state
+        if state is not None:
+            self.controller_state = state
+        self._on_event(BusErrorFrame(decoded, decoded.describe(), self.controller_state,
+                                     self.error_frames))
+        if decoded.forbids_sending:
+            self.report_fault(BusFaultKind.BUS_OFF, f"controller reported {decoded.describe()}",
+                              generation)
 
     def report_fault(self, kind: BusFaultKind, detail: str, generation: int | None = None) -> None:
         """Take the bus down after a fault on it; a stale generation is ignored."""
@@ -310,6 +527,7 @@ class BusSupervisor:
             [_GenerationListener(self, self._generation)],
             timeout=NOTIFIER_THREAD_TIMEOUT_S,
             loop=asyncio.get_running_loop(),
+            clock=self._clock,
         )
 
     def _teardown(self) -> None:

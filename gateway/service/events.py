@@ -8,6 +8,7 @@ them, so they are constants here and listed in the README; never rename one.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Final
 
 from structlog.typing import FilteringBoundLogger
@@ -35,13 +36,27 @@ MONITOR_POWER_STAGE_OFF: Final = "monitor.power_stage_off"  # monitor disabled t
 CLOCK_FAULT: Final = "clock.fault"  # the core got a time that went backwards or was invalid
 SHUTDOWN_STARTED: Final = "shutdown.started"  # the core began its graceful-stop ramp
 SHUTDOWN_COMPLETE: Final = "shutdown.complete"  # the core reached the safe state
+BUS_ERROR_FRAME: Final = "bus.error_frame"  # the controller reported an error (rate-limited)
+RX_OVERFLOW: Final = "rx.overflow"  # the receive queue was full: oldest frames dropped
 
 ALL_EVENTS: Final = (
     GATEWAY_STARTED, GATEWAY_READY, GATEWAY_STOPPING, GATEWAY_STOPPED, BUS_UP, BUS_DOWN,
     BUS_RETRY, INTERVENTION_START, INTERVENTION_END, FAULT_RAISED, FAULT_CLEARED,
     MONITOR_TRIP, CYCLE_OVERRUN, RX_REJECTED, NOTIFY_FAILED, ENCODE_FAILED, INTERVENTION_STATE,
-    MONITOR_POWER_STAGE_OFF, CLOCK_FAULT, SHUTDOWN_STARTED, SHUTDOWN_COMPLETE,
+    MONITOR_POWER_STAGE_OFF, CLOCK_FAULT, SHUTDOWN_STARTED, SHUTDOWN_COMPLETE, BUS_ERROR_FRAME,
+    RX_OVERFLOW,
 )
+
+# State changes that an attacker (alternating replays) or a marginal signal can make flap:
+# they go through a TransitionFolder. One-shot events (monitor trip, shutdown) never do.
+FOLDED_KINDS: Final = frozenset({
+    EventKind.INTERVENTION_STARTED, EventKind.INTERVENTION_ENDED,
+    EventKind.INTERVENTION_STATE_CHANGED, EventKind.FAULT_RAISED, EventKind.FAULT_CLEARED,
+})
+# Per key and second: the first four transitions are logged one by one (an intervention's
+# start and end, twice); beyond that the key is flapping and is folded.
+FOLD_INTERVAL_S = 1.0
+FOLD_BURST = 4
 
 # Core event kind -> (log level, event name).
 _CORE_EVENTS: Final[dict[EventKind, tuple[str, str]]] = {
@@ -57,6 +72,15 @@ _CORE_EVENTS: Final[dict[EventKind, tuple[str, str]]] = {
     EventKind.SHUTDOWN_STARTED: ("info", SHUTDOWN_STARTED),
     EventKind.SHUTDOWN_COMPLETE: ("info", SHUTDOWN_COMPLETE),
 }
+
+
+def fold_key(item: CoreEvent) -> str:
+    """Return the key a state-change event is folded under (start and end share one)."""
+    if item.kind in (EventKind.INTERVENTION_STARTED, EventKind.INTERVENTION_ENDED):
+        return f"intervention:{item.name}"
+    if item.kind in (EventKind.FAULT_RAISED, EventKind.FAULT_CLEARED):
+        return f"fault:{item.name}"
+    return str(item.kind.value)
 
 
 def describe_core_event(item: object) -> tuple[str, str, dict[str, object]]:
@@ -115,3 +139,78 @@ class EventLog:
             fields["suppressed"] = suppressed
         getattr(self._log, level)(event, **fields)
         return True
+
+
+@dataclass(slots=True)
+class _Window:
+    start_s: float
+    passed: int = 0
+    held: int = 0
+    last: object = None
+    folding: bool = False  # the previous interval folded: fold from the first event
+
+
+class TransitionFolder:
+    """Passes state-change events; a key that flaps is folded into one event per interval (pure).
+
+    In each ``interval_s`` window of a key the first ``burst`` events pass. Later ones are
+    held: only the latest is kept, and when the window ends it is released once with the
+    number held (``folded=N``), so the log always ends with the state that holds. A key
+    whose window folded folds from the first event of its next window; one quiet window
+    forgets it. At most ``max_keys`` keys are tracked (the oldest window goes first).
+    """
+
+    def __init__(self, interval_s: float = FOLD_INTERVAL_S, burst: int = FOLD_BURST,
+                 max_keys: int = 256) -> None:
+        if not interval_s > 0.0 or burst < 0 or max_keys < 1:
+            msg = (f"need interval_s > 0, burst >= 0 and max_keys >= 1, got {interval_s}, "
+                   f"{burst}, {max_keys}")
+            raise ValueError(msg)
+        self.interval_s = interval_s
+        self.burst = burst
+        self.max_keys = max_keys
+        self._windows: dict[str, _Window] = {}
+
+    def offer(self, key: str, now_s: float, item: object) -> list[tuple[object, int]]:
+        """Return what to log now, in order, for ``item`` of ``key`` at ``now_s`` (s).
+
+        Each entry is (item, folded): folded 0 for an event logged as it came, N for the
+        latest of N held events. The list may hold the previous window's release first.
+        """
+        out: list[tuple[object, int]] = []
+        window = self._windows.get(key)
+        if window is not None and not 0.0 <= now_s - window.start_s < self.interval_s:
+            folded = window.held > 0
+            if folded:
+                out.append((window.last, window.held))
+            del self._windows[key]
+            window = _Window(now_s, folding=folded) if folded else None
+            if window is not None:
+                self._windows[key] = window
+        if window is None:
+            if len(self._windows) >= self.max_keys:
+                oldest = next(iter(self._windows))
+                dropped = self._windows.pop(oldest)
+                if dropped.held:
+                    out.append((dropped.last, dropped.held))
+            window = self._windows[key] = _Window(now_s)
+        if not window.folding and window.passed < self.burst:
+            window.passed += 1
+            out.append((item, 0))
+        else:
+            window.held += 1
+            window.last = item
+        return out
+
+    def due(self, now_s: float) -> list[tuple[object, int]]:
+        """Release the held events of every window that has ended by ``now_s``."""
+        out: list[tuple[object, int]] = []
+        for key, window in list(self._windows.items()):
+            if 0.0 <= now_s - window.start_s < self.interval_s:
+                continue
+            del self._windows[key]
+            if window.held:
+                out.append((window.last, window.held))
+                # Still flapping, perhaps: the next window starts folded.
+                self._windows[key] = _Window(now_s, folding=True)
+        return out

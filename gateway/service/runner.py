@@ -7,6 +7,7 @@ import functools
 import gc
 import os
 import signal
+import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -41,8 +42,14 @@ def build_bridge(
     env: Mapping[str, str],
     *,
     bus_factory: Callable[[], can.BusABC] | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    wall_clock: Callable[[], float] = time.time,
 ) -> tuple[Bridge, EventLog]:
-    """Build the bridge for ``cfg``: core, bus factory, notifier and watchdog from ``env``."""
+    """Build the bridge for ``cfg``: core, bus factory, notifier and watchdog from ``env``.
+
+    ``clock`` (monotonic s) and ``wall_clock`` (s, the clock of receive stamps) are the
+    system's; tests pass virtual ones.
+    """
     codec = Codec()
     ids = receive_ids(codec)
     factory = bus_factory or functools.partial(open_bus, cfg.can, receive_ids=ids)
@@ -58,6 +65,8 @@ def build_bridge(
         codec=codec,
         notifier=SystemdNotifier(env),
         watchdog_interval_s=wd.ping_interval_s if wd is not None else None,
+        clock=clock,
+        wall_clock=wall_clock,
     )
     return bridge, log
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import socket
+from collections.abc import Callable
 from typing import Any
 
 import can
@@ -35,14 +37,22 @@ class FdBus(can.BusABC):
 
     ``inject(msg)`` makes a frame readable; ``break_receive()`` makes the descriptor
     readable with ``recv`` raising, as SocketCAN does when the interface goes down.
+    With a ``clock``, every send is recorded with its time in ``sent_at``; ``on_recv`` runs
+    for every frame read (a test advances a virtual clock there: the cost of a read).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Callable[[], float] | None = None,
+                 on_recv: Callable[[], None] | None = None) -> None:
         self._rx, self._tx = socket.socketpair()
         self._rx.setblocking(False)  # noqa: FBT003 (socket API)
         self._pending: list[can.Message] = []
+        self._next = 0
+        self._signalled = False
         self._broken = False
+        self._clock = clock
+        self._on_recv = on_recv
         self.sent: list[can.Message] = []
+        self.sent_at: list[tuple[float, can.Message]] = []
         self.channel_info = "fd test bus"
         super().__init__(channel="fd")
 
@@ -51,7 +61,9 @@ class FdBus(can.BusABC):
 
     def inject(self, msg: can.Message) -> None:
         self._pending.append(msg)
-        self._tx.send(b"x")
+        if not self._signalled:  # one byte keeps the descriptor readable while frames wait
+            self._tx.send(b"x")
+            self._signalled = True
 
     def break_receive(self) -> None:
         self._broken = True
@@ -59,15 +71,25 @@ class FdBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.sent.append(msg)
+        if self._clock is not None:
+            self.sent_at.append((self._clock(), msg))
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        try:
-            self._rx.recv(1)
-        except BlockingIOError:
-            return None, False
         if self._broken:
             raise can.CanOperationError("Failed to receive: Network is down")
-        return self._pending.pop(0), False
+        if self._next >= len(self._pending):
+            return None, False
+        if self._on_recv is not None:
+            self._on_recv()
+        msg = self._pending[self._next]
+        self._next += 1
+        if self._next >= len(self._pending):
+            self._pending.clear()
+            self._next = 0
+            with contextlib.suppress(BlockingIOError):
+                self._rx.recv(1)
+            self._signalled = False
+        return msg, False
 
     def shutdown(self) -> None:
         self._rx.close()

@@ -12,11 +12,17 @@ import pytest
 from gateway.service.bus_supervisor import (
     Backoff,
     BusDown,
+    BusErrorFrame,
     BusEvent,
     BusFaultKind,
     BusRetry,
     BusSupervisor,
     BusUp,
+    ControllerState,
+    ControllerStatus,
+    ErrorClass,
+    ErrorFrame,
+    decode_error_frame,
 )
 from tests.service.fakes import FdBus, FlakyBus
 
@@ -25,6 +31,16 @@ FAST = Backoff(initial_s=0.01, factor=2.0, max_s=0.04)
 
 def _msg(arb_id: int = 0x100) -> can.Message:
     return can.Message(arbitration_id=arb_id, is_extended_id=False, data=bytes(8))
+
+
+def _error_frame(classes: int, data: bytes = bytes(8)) -> can.Message:
+    """An error frame as the kernel delivers it: 11-bit format, classes in the id, 8 bytes."""
+    return can.Message(arbitration_id=classes, is_extended_id=False, is_error_frame=True,
+                       data=data)
+
+
+def _state(sup: BusSupervisor) -> ControllerState:
+    return sup.controller_state  # a call, so mypy does not narrow it between asserts
 
 
 def _in_fault(sup: BusSupervisor) -> bool:
@@ -170,7 +186,7 @@ async def test_bus_off_error_frame_starts_an_episode_and_reopens() -> None:
     task = asyncio.create_task(sup.run())
     await _until(lambda: sup.up)
     sup.send(_msg())
-    buses[0].inject(can.Message(arbitration_id=0x40, is_error_frame=True, data=bytes(8)))
+    buses[0].inject(_error_frame(ErrorClass.BUSOFF))
     await _until(lambda: len(buses) == 2 and sup.up)
     downs = [e for e in events if isinstance(e, BusDown)]
     assert [d.kind for d in downs] == [BusFaultKind.BUS_OFF]
@@ -201,5 +217,112 @@ async def test_receive_error_on_descriptor_bus_reopens() -> None:
     assert [e.kind for e in events if isinstance(e, BusDown)] == [BusFaultKind.RECEIVE_FAILED]
     buses[1].inject(_msg(0x110))
     await _until(lambda: len(got) == 1)
+    await sup.close()
+    task.cancel()
+
+
+def test_error_frames_decode_by_the_kernels_class_bits() -> None:
+    """0x0C0 is CAN_ERR_BUSOFF | CAN_ERR_BUSERROR; details come from the data bytes."""
+    off = decode_error_frame(_error_frame(0x0C0))
+    assert isinstance(off, ErrorFrame)
+    assert off.classes == ErrorClass.BUSOFF | ErrorClass.BUSERROR
+    assert off.forbids_sending
+    assert off.state is ControllerState.BUS_OFF
+    passive = decode_error_frame(_error_frame(0x204, bytes([0, 0x20, 0, 0, 0, 0, 130, 12])))
+    assert isinstance(passive, ErrorFrame)
+    assert passive.classes == ErrorClass.CRTL | ErrorClass.CNT
+    assert passive.controller == ControllerStatus.TX_PASSIVE
+    assert passive.state is ControllerState.PASSIVE
+    assert not passive.forbids_sending  # error passive still sends
+    assert (passive.tx_errors, passive.rx_errors) == (130, 12)
+    prot = decode_error_frame(_error_frame(0x088, bytes([0, 0, 0x04, 0x0A, 0, 0, 0, 0])))
+    assert isinstance(prot, ErrorFrame)
+    assert (prot.protocol_type, prot.protocol_location) == (0x04, 0x0A)
+    assert prot.state is None
+    assert prot.tx_errors is None
+    restarted = decode_error_frame(_error_frame(0x100))
+    assert isinstance(restarted, ErrorFrame)
+    assert restarted.state is ControllerState.ACTIVE
+
+
+@pytest.mark.parametrize(("msg", "why"), [
+    # The issue's frame: can.Message's default is a 29-bit identifier.
+    (can.Message(arbitration_id=0x0C0, is_error_frame=True, data=bytes(8)), "29-bit"),
+    (can.Message(arbitration_id=0x040, is_extended_id=False, is_error_frame=True,
+                 data=bytes(8), is_rx=False), "sent by a process"),
+    (can.Message(arbitration_id=0x040, is_extended_id=False, is_error_frame=True,
+                 data=bytes(4)), "DLC 4"),
+    (can.Message(arbitration_id=0x440, is_extended_id=False, is_error_frame=True,
+                 data=bytes(8)), "undefined error classes"),
+])
+def test_frames_a_controller_cannot_have_made_are_not_error_reports(
+        msg: can.Message, why: str) -> None:
+    """A 29-bit, locally sent, short or undefined-class error frame reports no state."""
+    got = decode_error_frame(msg)
+    assert isinstance(got, str)
+    assert why in got
+
+
+async def _running_on_fd_bus(events: list[BusEvent], got: list[can.Message] | None = None,
+                             ) -> tuple[BusSupervisor, list[FdBus], asyncio.Task[None]]:
+    buses: list[FdBus] = []
+
+    def open_bus() -> can.BusABC:
+        buses.append(FdBus())
+        return buses[-1]
+
+    sink = got.append if got is not None else (lambda m: None)
+    sup = BusSupervisor(open_bus, sink, events.append, backoff=FAST)
+    task = asyncio.create_task(sup.run())
+    await _until(lambda: sup.up)
+    assert sup.send(_msg())
+    return sup, buses, task
+
+
+async def test_the_issues_error_frame_does_not_take_the_bus_down() -> None:
+    """``can.Message(0x0C0, is_error_frame=True)`` is counted; the bus stays up and receives."""
+    events: list[BusEvent] = []
+    got: list[can.Message] = []
+    sup, buses, task = await _running_on_fd_bus(events, got)
+    buses[0].inject(can.Message(arbitration_id=0x0C0, is_error_frame=True, data=bytes(8)))
+    buses[0].inject(_msg(0x0C0))
+    await _until(lambda: len(got) == 1)
+    assert not [e for e in events if isinstance(e, BusDown)]
+    assert len(buses) == 1
+    assert sup.healthy
+    assert (sup.error_frames, sup.error_frames_malformed) == (1, 1)
+    reports = [e for e in events if isinstance(e, BusErrorFrame)]
+    assert len(reports) == 1
+    assert reports[0].frame is None
+    assert "29-bit" in reports[0].detail
+    await sup.close()
+    task.cancel()
+
+
+async def test_error_classes_short_of_bus_off_are_counted_not_reopened() -> None:
+    """Bus errors, error passive, no-ACK, lost arbitration, restart: counted, bus kept."""
+    events: list[BusEvent] = []
+    sup, buses, task = await _running_on_fd_bus(events)
+    for classes, data in [
+        (0x088, bytes([0, 0, 0x04, 0x0A, 0, 0, 0, 0])),  # BUSERROR | PROT (stuff error)
+        (0x004, bytes([0, 0x10, 0, 0, 0, 0, 0, 0])),  # CRTL: RX passive
+        (0x020, bytes(8)),  # ACK
+        (0x002, bytes(8)),  # LOSTARB
+        (0x010, bytes([0, 0, 0, 0, 0x04, 0, 0, 0])),  # TRX: CANH no wire
+        (0x001, bytes(8)),  # TX_TIMEOUT
+    ]:
+        buses[0].inject(_error_frame(classes, data))
+    await _until(lambda: sup.error_frames == 6)
+    assert _state(sup) is ControllerState.PASSIVE
+    buses[0].inject(_error_frame(0x100))  # RESTARTED
+    await _until(lambda: sup.error_frames == 7)
+    assert _state(sup) is ControllerState.ACTIVE
+    assert not [e for e in events if isinstance(e, BusDown)]
+    assert len(buses) == 1
+    assert sup.error_classes[ErrorClass.BUSERROR] == 1
+    assert sup.error_classes[ErrorClass.PROT] == 1
+    assert sup.error_classes[ErrorClass.CRTL] == 1
+    assert sup.error_classes[ErrorClass.BUSOFF] == 0
+    assert sup.error_frames_malformed == 0
     await sup.close()
     task.cancel()

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gateway.service.cyclic import CycleStats, CyclicSchedule, Pacer
+from gateway.service.cyclic import CycleStats, CyclicSchedule, Pacer, TokenBucket
 
 PERIOD_S = 0.010
 
@@ -95,3 +95,25 @@ def test_pacer_fires_once_per_interval() -> None:
     assert p.due(10.5)
     assert not p.due(10.9)
     assert p.due(11.2)
+
+
+def test_token_bucket_allows_one_per_interval_in_the_long_run() -> None:
+    """A 1 kHz request stream through a 10 ms bucket: 1.5 up front, then 100 per second."""
+    bucket = TokenBucket(0.010)
+    taken = sum(bucket.take(i * 0.001) for i in range(1000))
+    assert 100 <= taken <= 102
+
+
+def test_token_bucket_tolerates_half_a_period_of_jitter() -> None:
+    """Frames at a nominal 10 ms, alternately 5 ms early and on time: every one passes."""
+    bucket = TokenBucket(0.010)
+    times = [k * 0.010 - (0.005 if k % 2 else 0.0) for k in range(100)]
+    assert all(bucket.take(t) for t in times)
+
+
+def test_token_bucket_rejects_nonsense() -> None:
+    """A zero interval or a capacity below one event is refused."""
+    with pytest.raises(ValueError, match="interval_s"):
+        TokenBucket(0.0)
+    with pytest.raises(ValueError, match="capacity"):
+        TokenBucket(0.01, capacity=0.5)

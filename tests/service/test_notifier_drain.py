@@ -116,3 +116,69 @@ async def test_frames_reach_the_supervisor_through_the_event_loop() -> None:
     assert got == list(range(0x200, 0x210))
     await sup.close()
     task.cancel()
+
+
+async def test_a_read_stops_at_its_time_budget() -> None:
+    """Frames that cost 0.4 ms each: a wake-up ends after the 1 ms budget, not 32 frames."""
+    bus = FdBus()
+    got = _Collect()
+    now = [0.0]
+
+    def clock() -> float:
+        now[0] += 0.0004  # the notifier reads the clock once per frame: 0.4 ms a frame
+        return now[0]
+
+    notifier = SupervisedNotifier(bus, [got], loop=asyncio.get_running_loop(), clock=clock)
+    try:
+        for i in range(10):
+            bus.inject(_msg(i))
+        notifier._on_message_available(bus)
+        assert len(got.ids) == 3  # 0.4, 0.8, 1.2 ms: the third one crossed the budget
+        assert bus_supervisor.READ_BUDGET_PER_WAKEUP_S == 0.001
+        notifier._on_message_available(bus)
+        assert got.ids == list(range(6))
+    finally:
+        notifier.stop(timeout=0.0)
+        bus.shutdown()
+
+
+async def test_a_raising_listener_drops_the_frame_and_nothing_reaches_the_loop() -> None:
+    """A listener bug costs that frame only: the others still get it, the next frames too."""
+    bus = FdBus()
+    got = _Collect()
+
+    def broken(msg: can.Message) -> None:
+        raise TypeError("unsupported operand type(s) for ^: 'int' and 'float'")
+
+    # A frozen clock: the budget is another test's subject (the warning's traceback is slow).
+    notifier = SupervisedNotifier(bus, [broken, got], loop=asyncio.get_running_loop(),
+                                  clock=lambda: 0.0)
+    try:
+        for arb_id in (0x1, 0x2):
+            bus.inject(_msg(arb_id))
+        notifier._on_message_available(bus)  # raising here would reach the event loop
+        assert got.ids == [0x1, 0x2]
+        assert notifier.listener_errors == 2
+        assert got.errors == []
+    finally:
+        notifier.stop(timeout=0.0)
+        bus.shutdown()
+
+
+async def test_any_exception_of_recv_is_a_receive_failure() -> None:
+    """recv raising TypeError (a malformed frame inside the bus) goes to on_error once."""
+    bus = FdBus()
+    got = _Collect()
+    notifier = SupervisedNotifier(bus, [got], loop=asyncio.get_running_loop())
+
+    def bad_recv(timeout: float | None = None) -> can.Message | None:
+        raise TypeError("bad datagram")
+
+    bus.recv = bad_recv  # type: ignore[method-assign]
+    try:
+        notifier._on_message_available(bus)
+        assert len(got.errors) == 1
+        assert isinstance(got.errors[0], TypeError)
+    finally:
+        notifier.stop(timeout=0.0)
+        bus.shutdown()
