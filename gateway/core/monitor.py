@@ -78,32 +78,34 @@ _REFERENCE_MIN_NM: float = 10.0  # the floor the gateway advertises above top sp
 _REFERENCE_MAX_NM: float = 1000.0
 
 
-class _SlidingBound:
-    """Largest (or, negated, smallest) bound over a window back from a given time.
+def _push(entries: deque[tuple[float, float]], t_s: float, value: float,
+          horizon_s: float) -> None:
+    """Add ``value`` at ``t_s`` to a sliding-maximum deque, forget entries before ``horizon_s``.
 
-    A monotonic deque of (time, value): values fall from front to back, so the largest
-    value at or after any time within the horizon is the first entry not older than it.
+    The deque holds (time, value) with values falling from front to back, so the largest
+    value pushed at or after any time within the horizon is the first entry not older
+    than it (:func:`_since`). Inline fast path: the same value as the last one (steady
+    driving) only moves that entry's time.
     """
-
-    __slots__ = ("_entries",)
-
-    def __init__(self) -> None:
-        self._entries: deque[tuple[float, float]] = deque()
-
-    def push(self, t_s: float, value: float, horizon_s: float) -> None:
-        entries = self._entries
+    if entries and entries[-1][1] == value:
+        entries[-1] = (t_s, value)
+    else:
         while entries and entries[-1][1] <= value:
             entries.pop()
         entries.append((t_s, value))
-        while entries[0][0] < horizon_s:
-            entries.popleft()
+    while entries[0][0] < horizon_s:
+        entries.popleft()
 
-    def since(self, t_s: float) -> float:
-        """Largest value pushed at or after ``t_s`` (the newest one if all are older)."""
-        for time, value in self._entries:
-            if time >= t_s:
-                return value
-        return self._entries[-1][1]
+
+def _since(entries: deque[tuple[float, float]], t_s: float) -> float:
+    """Largest value pushed at or after ``t_s`` (the newest one if all are older)."""
+    first = entries[0]
+    if first[0] >= t_s:  # the common case: the whole window is newer
+        return first[1]
+    for time, value in entries:
+        if time >= t_s:
+            return value
+    return entries[-1][1]
 
 
 class TorqueMonitor:
@@ -134,8 +136,8 @@ class TorqueMonitor:
         self._actual_blind_until = -math.inf  # after a direction change, see step()
         self._asr_ceiling = INF  # ASR limit, then its recovery ramp; inf: none
         self._msr_floor = -INF  # MSR torque, then its ramp down; -inf: none
-        self._held_high = _SlidingBound()
-        self._held_low = _SlidingBound()  # of the negated lowest torque
+        self._held_high: deque[tuple[float, float]] = deque()
+        self._held_low: deque[tuple[float, float]] = deque()  # of the negated lowest
         self._cmd_since: float | None = None  # first step of a command violation
         self._actual_since: float | None = None  # receive time of the first bad frame
         self._off_since: float | None = None
@@ -202,9 +204,11 @@ class TorqueMonitor:
         sign = self._sign
         permissible, lowest = self._bounds(dt_s, sign, vcu, request, speed_rpm)
         self.permissible_nm, self.lowest_nm = permissible, lowest
-        horizon = t_s - self.response_allowance_s - MAX_FRAME_AGE_S
-        self._held_high.push(t_s, permissible, horizon)
-        self._held_low.push(t_s, -lowest, horizon)
+        allowance = self.response_allowance_s
+        horizon = t_s - allowance - MAX_FRAME_AGE_S
+        high, low = self._held_high, self._held_low
+        _push(high, t_s, permissible, horizon)
+        _push(low, t_s, -lowest, horizon)
         cmd = sign * command_nm
         tol = self._tol
         cmd_high = cmd > permissible + tol
@@ -213,9 +217,9 @@ class TorqueMonitor:
         rx = t_s if actual_rx_s is None else actual_rx_s
         if actual_nm is not None and rx >= self._actual_blind_until:
             actual = sign * actual_nm
-            since = rx - self.response_allowance_s
-            actual_high = actual > self._held_high.since(since) + tol
-            actual_bad = actual_high or actual < -self._held_low.since(since) - tol
+            since = rx - allowance
+            actual_high = actual > _since(high, since) + tol
+            actual_bad = actual_high or actual < -_since(low, since) - tol
         newly = False
         if cmd_bad or actual_bad or self._cmd_since is not None or (
                 self._actual_since is not None):
