@@ -13,8 +13,11 @@ for 50-150 ms) is not caught up. Running that much physics in a burst against a
 gateway command from before the stall would show the controller a vehicle it never
 had a chance to control. The grid is moved by the stall instead, the physics waits
 with the rest of the machine, and the stall is counted and reported. Every 10th step
-(the DBC cycle time of every frame) the ECUs send their frames. Received frames are
-drained without blocking after every step.
+(the DBC cycle time of every frame) the ECUs send their frames, but never one message
+sooner than :data:`MIN_FRAME_SPACING_S` after its last frame: a catch-up after a short
+delay skips the activations it missed, like an ECU's frame task, instead of sending
+them back to back (a burst the gateway's arrival-rate supervision takes for a flood).
+Received frames are drained without blocking after every step.
 
 Start-up: the gateway must be running. Until the ESP sees the gateway's feedback and
 limits fresh (its counterpart is alive), the inverter has a command and
@@ -29,6 +32,7 @@ t = 0. Then the scenario starts. The wait is bounded by ``connect_timeout_s``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -57,6 +61,11 @@ from gateway.sim.trace import TraceRecorder
 MISSED_TOLERANCE_S = 0.0005
 # Beyond two ECU cycles late the physics is not caught up but moved with the stall.
 STALL_REBASE_S = 0.02
+# The ECUs' 10 ms frame task does not send a frame again sooner than this after the last
+# one: when the physics catches up a short delay, the activations it missed are skipped,
+# as an OSEK task's are, instead of going out back to back (which the gateway's arrival
+# rate supervision rightly takes for a flood). Half a cycle of jitter allowance.
+MIN_FRAME_SPACING_S = 0.5 * ECU_CYCLE_S
 DEFAULT_CONNECT_TIMEOUT_S = 10.0
 # The frames the vehicle receives: everything the gateway sends.
 RECEIVED_FRAMES = (InverterCommand, TorqueFeedback, TorqueLimits, GatewayDiagnostics)
@@ -82,6 +91,7 @@ class PacingStats:
     stall_time_s: float = 0.0  # wall time lost in them
     frames_sent: int = 0
     send_errors: int = 0
+    frames_skipped: int = 0  # ECU frames not sent: due again within MIN_FRAME_SPACING_S
     frames_received: int = 0
     rx_errors: int = 0
     rx_error_kinds: dict[str, int] = field(default_factory=dict)  # "frame: kind" -> count
@@ -107,6 +117,7 @@ class PacingStats:
             "p99_cycle_lateness_ms": round(p99 * 1e3, 3),
             "frames_sent": self.frames_sent,
             "send_errors": self.send_errors,
+            "frames_skipped": self.frames_skipped,
             "frames_received": self.frames_received,
             "rx_errors": self.rx_errors,
             "rx_error_kinds": dict(self.rx_error_kinds),
@@ -133,17 +144,26 @@ class _Link:
     """The vehicle's side of the bus: encode and send, drain and decode."""
 
     def __init__(self, bus: can.BusABC, codec: Codec, stats: PacingStats, *,
-                 send_asr: bool) -> None:
+                 send_asr: bool, clock: Callable[[], float] = time.monotonic) -> None:
         self.bus = bus
         self._tx = Transmitter(codec)
         self._rx = Receiver(codec)
         self._stats = stats
+        self._clock = clock
+        self._last_sent_s: dict[type[Frame], float] = {}
         self.sends_asr = send_asr
 
     def send(self, frames: list[Frame]) -> None:
+        now = self._clock()
+        last = self._last_sent_s
         for frame in frames:
             if not self.sends_asr and isinstance(frame, AsrRequest):
                 continue
+            kind = type(frame)
+            if now - last.get(kind, -math.inf) < MIN_FRAME_SPACING_S:
+                self._stats.frames_skipped += 1
+                continue
+            last[kind] = now
             try:
                 self.bus.send(self._tx.encode(frame), timeout=0.0)
                 self._stats.frames_sent += 1
@@ -228,7 +248,7 @@ def run_realtime(
     codec = Codec()
     vehicle = SimVehicle(params, cfg.speed_torque_map, setup)
     stats = PacingStats()
-    link = _Link(bus, codec, stats, send_asr=options.asr)
+    link = _Link(bus, codec, stats, send_asr=options.asr, clock=clock)
     trace = TraceRecorder()
 
     stats.connect_s = _connect(link, vehicle, connect_timeout_s,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import random
 import signal
@@ -19,9 +20,17 @@ from gateway.codec import Codec
 from gateway.config import CanConfig, GatewayConfig, load_config
 from gateway.frames import GatewayFaults
 from gateway.sim.params import default_vehicle_params
-from gateway.sim.realtime import GatewayNotFoundError, receive_ids, run_realtime
+from gateway.sim.realtime import (
+    MIN_FRAME_SPACING_S,
+    GatewayNotFoundError,
+    PacingStats,
+    _Link,
+    receive_ids,
+    run_realtime,
+)
 from gateway.sim.scenarios import SCENARIOS
 from gateway.sim.scenarios.base import ScenarioOptions
+from tests.core.rig import NO_REQUEST
 from tests.service.harness import STALL_EXPLAINS_S, TIMEOUT_FAULTS
 
 REPO = Path(__file__).resolve().parents[2]
@@ -112,7 +121,8 @@ def test_loop_closes_with_the_service_process(gateway: Path) -> None:
     assert all(k.endswith("COUNTER") for k in st.rx_error_kinds), st.rx_error_kinds
     assert st.rx_errors <= 0.02 * st.frames_received, st.rx_error_kinds
     assert st.frames_received > 300  # three gateway frames per 10 ms, and more
-    assert st.frames_sent >= 7 * 200
+    assert st.frames_sent + st.frames_skipped >= 7 * 200
+    assert st.frames_skipped <= 0.05 * st.frames_sent  # only activations a delay cost
     active = (a["asr_request"] > 0.5) & (a["asr_ack"] > 0.5)
     assert np.count_nonzero(active) > 20
     assert np.any(a["intervention_state"][active] == 1)  # REDUCTION
@@ -147,3 +157,25 @@ def test_vehicle_cli_refuses_a_bad_duration(tmp_path: Path) -> None:
     """A non-positive --duration-s is a usage error (exit 2)."""
     config = write_config(tmp_path)
     assert main(["vehicle", "--config", str(config), "--duration-s", "0"]) == 2
+
+
+def test_a_catch_up_after_a_short_delay_sends_no_burst() -> None:
+    """Frames due during a catch-up are skipped, not sent back to back (no false flood)."""
+    sent: list[float] = []
+    now = [0.0]
+
+    class Recorder:
+        channel_info = "recorder"
+
+        def send(self, msg: object, timeout: float | None = None) -> None:
+            sent.append(now[0])
+
+    stats = PacingStats()
+    link = _Link(Recorder(), Codec(), stats, send_asr=True,  # type: ignore[arg-type]
+                 clock=lambda: now[0])
+    for t in (0.0, 0.010, 0.0305, 0.0306, 0.0307, 0.040):  # 20 ms late, then caught up
+        now[0] = t
+        link.send([NO_REQUEST])
+    assert sent == [0.0, 0.010, 0.0305, 0.040]
+    assert stats.frames_skipped == 2
+    assert all(b - a >= MIN_FRAME_SPACING_S for a, b in itertools.pairwise(sent))
