@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -63,6 +64,33 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
+# Where the panel helpers put their legend (matplotlib's names).
+LegendLoc = Literal["upper left", "upper right", "lower left", "lower right"]
+
+
+def _wheel_speeds(ax: Axes, trace: Trace, request: str, request_label: str, *, color: str,
+                  loc: LegendLoc) -> None:
+    """Four wheel speeds (driven ones bold), vehicle speed, the request shaded (km/h)."""
+    t = trace["t_s"]
+    for key, label in WHEELS:
+        ax.plot(t, trace[f"wheel_speed_{key}_kph"], label=label,
+                lw=1.6 if key in ("fl", "fr") else 1.0)
+    ax.plot(t, trace["vx_mps"] * KPH_PER_MPS, "k--", lw=1.0, label="vehicle vx")
+    _shade(ax, t, trace[request], request_label, color)
+    ax.set_ylabel("speed (km/h)")
+    ax.legend(loc=loc, ncol=3, fontsize=8)
+
+
+def _motor_torques(ax: Axes, trace: Trace, loc: LegendLoc) -> None:
+    """Driver demand, gateway command and actual motor torque (Nm)."""
+    t = trace["t_s"]
+    ax.plot(t, trace["driver_demand_nm"], label="driver demand (VCU)")
+    ax.plot(t, trace["torque_command_nm"], label="gateway command")
+    ax.plot(t, trace["motor_torque_nm"], "--", label="motor actual")
+    ax.set_ylabel("motor torque (Nm)")
+    ax.legend(loc=loc, fontsize=8)
+
+
 def plot_launch(trace: Trace, setup: ScenarioSetup, criteria: Sequence[Criterion],
                 out_dir: Path, stem: str = "launch") -> list[Path]:
     """Wheel speeds, slip, torques, ASR requests and brake torques of a launch."""
@@ -70,13 +98,8 @@ def plot_launch(trace: Trace, setup: ScenarioSetup, criteria: Sequence[Criterion
     fig, (a_speed, a_slip, a_torque, a_asr, a_brake) = _figure(5, 13.0)
     fig.suptitle(_title(setup, criteria, "full-pedal launch, mu "
                         f"{setup.mu.fl:g} left / {setup.mu.fr:g} right"))
-    for key, label in WHEELS:
-        a_speed.plot(t, trace[f"wheel_speed_{key}_kph"], label=label,
-                     lw=1.6 if key in ("fl", "fr") else 1.0)
-    a_speed.plot(t, trace["vx_mps"] * KPH_PER_MPS, "k--", lw=1.0, label="vehicle vx")
-    _shade(a_speed, t, trace["asr_request"], "ASR_Request", "tab:red")
-    a_speed.set_ylabel("speed (km/h)")
-    a_speed.legend(loc="upper left", ncol=3, fontsize=8)
+    _wheel_speeds(a_speed, trace, "asr_request", "ASR_Request", color="tab:red",
+                  loc="upper left")
 
     a_slip.plot(t, trace["slip_fl"] * 100, label="slip FL")
     a_slip.plot(t, trace["slip_fr"] * 100, label="slip FR")
@@ -87,11 +110,7 @@ def plot_launch(trace: Trace, setup: ScenarioSetup, criteria: Sequence[Criterion
     a_slip.set_ylabel("slip ratio (9) (%)")
     a_slip.legend(loc="upper right", fontsize=8)
 
-    a_torque.plot(t, trace["driver_demand_nm"], label="driver demand (VCU)")
-    a_torque.plot(t, trace["torque_command_nm"], label="gateway command")
-    a_torque.plot(t, trace["motor_torque_nm"], "--", label="motor actual")
-    a_torque.set_ylabel("motor torque (Nm)")
-    a_torque.legend(loc="upper right", fontsize=8)
+    _motor_torques(a_torque, trace, "upper right")
 
     a_asr.plot(t, trace["TorqueReductionFast_pct"], label="TorqueReductionFast")
     a_asr.plot(t, trace["TorqueReductSlow_pct"], label="TorqueReductSlow")
@@ -115,13 +134,8 @@ def plot_msr(trace: Trace, setup: ScenarioSetup, criteria: Sequence[Criterion],
     fig, (a_speed, a_slip, a_torque, a_msr) = _figure(4, 11.0)
     fig.suptitle(_title(setup, criteria, "lift-off with full regen, mu "
                         f"{setup.mu.fl:g} left / {setup.mu.fr:g} right"))
-    for key, label in WHEELS:
-        a_speed.plot(t, trace[f"wheel_speed_{key}_kph"], label=label,
-                     lw=1.6 if key in ("fl", "fr") else 1.0)
-    a_speed.plot(t, trace["vx_mps"] * KPH_PER_MPS, "k--", lw=1.0, label="vehicle vx")
-    _shade(a_speed, t, trace["msr_request"], "MSR_Request", "tab:blue")
-    a_speed.set_ylabel("speed (km/h)")
-    a_speed.legend(loc="upper right", ncol=3, fontsize=8)
+    _wheel_speeds(a_speed, trace, "msr_request", "MSR_Request", color="tab:blue",
+                  loc="upper right")
 
     a_slip.plot(t, trace["slip_fl"] * 100, label="slip FL")
     a_slip.plot(t, trace["slip_fr"] * 100, label="slip FR")
@@ -130,11 +144,7 @@ def plot_msr(trace: Trace, setup: ScenarioSetup, criteria: Sequence[Criterion],
     a_slip.set_ylabel("slip ratio (9) (%)")
     a_slip.legend(loc="lower right", fontsize=8)
 
-    a_torque.plot(t, trace["driver_demand_nm"], label="driver demand (VCU)")
-    a_torque.plot(t, trace["torque_command_nm"], label="gateway command")
-    a_torque.plot(t, trace["motor_torque_nm"], "--", label="motor actual")
-    a_torque.set_ylabel("motor torque (Nm)")
-    a_torque.legend(loc="lower right", fontsize=8)
+    _motor_torques(a_torque, trace, "lower right")
 
     a_msr.plot(t, trace["msr_torque_pct"], label="MSR_Torque")
     _shade(a_msr, t, trace["msr_request"], "MSR_Request", "tab:blue")
