@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml constraints.txt
 setup: $(STAMP)
 
 lint: $(STAMP)
-	$(BIN)/ruff check gateway tests benchmarks
+	$(BIN)/ruff check gateway lab tests benchmarks
 
 typecheck: $(STAMP)
 	$(BIN)/mypy
@@ -45,7 +45,7 @@ soak: $(STAMP)
 	$(BIN)/python -m benchmarks.soak --out build/soak.json
 
 demo: $(STAMP)
-	$(BIN)/python -m gateway.demo --out build/demo
+	$(BIN)/asr-gateway demo --out build/demo
 
 clean:
 	rm -rf build .mypy_cache .ruff_cache .pytest_cache .hypothesis

@@ -17,9 +17,9 @@ from typing import Any
 import can
 
 from benchmarks.result import BenchResult
-from gateway.codec import Codec, Receiver, Transmitter
-from gateway.decode_result import Decoded
-from gateway.frames import AsrRequest, InverterCommand, InverterMode
+from gateway.wire.codec import Codec, Receiver, Transmitter
+from gateway.wire.decode_result import Decoded
+from gateway.wire.frames import AsrRequest, InverterCommand, InverterMode
 
 # At 500 kbit/s a full 8-byte frame occupies the bus for about 250 us, so the bus can
 # carry at most ~4000 frames/s. At 60 us per frame, decoding a fully loaded bus costs

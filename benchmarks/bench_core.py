@@ -29,12 +29,12 @@ from collections.abc import Callable
 import can
 
 from benchmarks.result import BenchResult
-from gateway.codec import Codec
 from gateway.config import GatewayConfig
 from gateway.core import GatewayCore
-from gateway.dbc import load_database
-from gateway.decode_result import Decoded, DecodeResult
-from gateway.frames import (
+from gateway.wire.codec import Codec
+from gateway.wire.dbc import load_database
+from gateway.wire.decode_result import Decoded, DecodeResult
+from gateway.wire.frames import (
     AsrRequest,
     DriveDirection,
     InverterElectrical,

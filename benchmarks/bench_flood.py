@@ -3,7 +3,7 @@
 Four processes besides this one, all on one udp_loopback group (nothing leaves ``lo``):
 the gateway (``asr-gateway run`` under its unit's scheduling), the partners (ESP, VCU and
 inverter every 10 ms, recording the kernel receive time of every GW_InverterCommand), the
-flood (``benchmarks.flood_peer flood``: garbage, malformed frames, frames with broken CRC,
+flood (``lab.flood_peer flood``: garbage, malformed frames, frames with broken CRC,
 FD, remote, wrong DLC, forged error frames, replayed ASR frames; bounded to rate x
 duration datagrams) and the stall probe, whose sleepers run one real-time priority above
 the gateway (where permitted), so that the flood's own load is not taken for machine
@@ -29,18 +29,18 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks import unit_scheduling
 from benchmarks.bench_latency import percentile
 from benchmarks.result import BenchResult
-from benchmarks.service_procs import (
+from lab import unit_scheduling
+from lab.service_procs import (
     REPO,
     Gateway,
     cpu_seconds,
     loopback_bus,
     near_stall,
 )
-from benchmarks.unit_scheduling import realtime_priority
-from tests.peers.stall_probe import StallProbe
+from lab.stall_probe import StallProbe
+from lab.unit_scheduling import realtime_priority
 
 FLOOD_RATE_DPS = 50_000.0
 FLOOD_S = 10.0
@@ -86,7 +86,7 @@ def _probe_above_the_load(probe: StallProbe) -> int:
 
 def _start(role: str, bus_args: list[str], duration_s: float,
            extra: list[str] | None = None) -> subprocess.Popen[str]:
-    proc = subprocess.Popen([sys.executable, "-m", "benchmarks.flood_peer", role, *bus_args,
+    proc = subprocess.Popen([sys.executable, "-m", "lab.flood_peer", role, *bus_args,
                              "--duration-s", str(duration_s), *(extra or [])],
                             stdout=subprocess.PIPE, text=True, cwd=REPO)
     assert proc.stdout is not None

@@ -7,14 +7,14 @@ has it. CPU is utime+stime of the gateway over the measurement (% of one core), 
 VmRSS at the end.
 
 The gateway runs under its unit's scheduling (``deploy/asr-gateway.service``: SCHED_FIFO
-20), applied as systemd would (``benchmarks.unit_scheduling``); where that is not
+20), applied as systemd would (``lab.unit_scheduling``); where that is not
 permitted it runs with the default policy and ``service_rt_priority`` says 0.
 
 A missed cycle is a 10 ms cycle whose GW_TorqueFeedback never reached the peer: the
-gateway skipped it or it was lost (``tests.peers.cycle_slots``). A frame that came late
+gateway skipped it or it was lost (``lab.cycle_slots``). A frame that came late
 but came is not missed; those are counted apart (``late_feedback_frames``, more than
 half a period late) with the longest gap between frames. A fourth process
-(``tests.peers.stall_probe``, one sleeper pinned to each CPU) sleeps 1 ms in a loop and
+(``lab.stall_probe``, one sleeper pinned to each CPU) sleeps 1 ms in a loop and
 records when the machine did not run it for 8 ms or more: on a virtual machine the host
 deschedules the guest, for 100 ms and more. Missed cycles during such a stall are
 reported apart, with the stall figures (``machine_stall_time_pct``: the share of the run
@@ -23,7 +23,7 @@ the latency: p50 and p99 of all samples (the targets of the issue), and beside t
 (``*_not_machine_stall``) of the samples that no stall touched. A stall delays the
 samples in flight and, through the backlog it leaves, the next few.
 
-The peer times the gateway, not itself (see ``tests.peers.latency_peer``): a frame's
+The peer times the gateway, not itself (see ``lab.latency_peer``): a frame's
 arrival is its kernel receive timestamp, the send time is taken right before the send
 call. How much later the peer's own Python saw the responses is reported beside the
 latency (``peer_receive_delay_*``), and so are the ASR steps whose response did not
@@ -37,7 +37,7 @@ import statistics
 import time
 
 from benchmarks.result import BenchResult
-from benchmarks.service_procs import (
+from lab.service_procs import (
     Bus,
     Gateway,
     cpu_seconds,
@@ -50,8 +50,8 @@ from benchmarks.service_procs import (
     unexplained,
     vcan_buses,
 )
-from benchmarks.unit_scheduling import realtime_priority
-from tests.peers.stall_probe import StallProbe
+from lab.stall_probe import StallProbe
+from lab.unit_scheduling import realtime_priority
 
 SAMPLES = 10_000
 QUICK_SAMPLES = 500

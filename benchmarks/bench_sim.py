@@ -1,6 +1,6 @@
 """Closed-loop simulation speed: ``sim_realtime_factor``.
 
-The offline closed loop (:func:`gateway.sim.offline.run_offline`) runs ``swd`` at 1 kHz
+The offline closed loop (:func:`gateway.sim.run.offline.run_offline`) runs ``swd`` at 1 kHz
 physics: vehicle model, simulated ESP/ASR ECU, VCU and inverter, the driver, the codec
 with E2E on every frame that crosses the in-memory bus, and the gateway core exactly
 as the service drives it. The figure is simulated seconds per wall second, best of
@@ -19,8 +19,8 @@ import time
 
 from benchmarks.result import BenchResult
 from gateway.sim.models import VehicleInputs, VehicleModel
-from gateway.sim.offline import run_offline
 from gateway.sim.params import default_vehicle_params
+from gateway.sim.run.offline import run_offline
 from gateway.sim.scenarios.base import ScenarioOptions
 from gateway.sim.scenarios.swd import SWD, completion_of_steer_s, steer_profile_deg
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from benchmarks.bench_latency import percentile
 from benchmarks.result import BenchResult
-from benchmarks.service_procs import (
+from lab.service_procs import (
     Gateway,
     cpu_seconds,
     finish,
@@ -30,8 +30,8 @@ from benchmarks.service_procs import (
     start_peer,
     unexplained,
 )
-from benchmarks.unit_scheduling import realtime_priority
-from tests.peers.stall_probe import StallProbe
+from lab.stall_probe import StallProbe
+from lab.unit_scheduling import realtime_priority
 
 DEFAULT_DURATION_S = 600.0
 RSS_SAMPLE_INTERVAL_S = 2.0

@@ -7,12 +7,13 @@ import sys
 from collections.abc import Callable, Sequence
 
 from gateway import __version__
-from gateway.commands import check_config, map_cmd, run_cmd, sim_cmd, vehicle_cmd
+from gateway.commands import check_config, demo, map_cmd, run_cmd, sim_cmd, vehicle_cmd
 
 # Each subcommand module exposes ``register(subparsers)`` which adds its parser and
 # sets ``func``: a callable taking the parsed namespace and returning the exit code.
 _COMMANDS: tuple[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None], ...] = (
     check_config.register,
+    demo.register,
     map_cmd.register,
     run_cmd.register,
     sim_cmd.register,

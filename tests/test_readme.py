@@ -8,8 +8,8 @@ import pytest
 
 from gateway.commands.check_config import reference_markdown
 from gateway.core import fault_table, intervention
-from gateway.dbc import load_database
 from gateway.sim.trace import column_reference_markdown
+from gateway.wire.dbc import load_database
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from gateway.config import ConfigError, load_config
-from gateway.logs import configure_logging
+from gateway.service.logs import configure_logging
 
 EXIT_CONFIG_ERROR = 2
 

@@ -81,8 +81,8 @@ def load_gateway_config(path: Path | None) -> GatewayConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; see the module docstring for the exit status."""
-    from gateway.sim.offline import run_offline  # noqa: PLC0415
     from gateway.sim.params import VehicleParamsError  # noqa: PLC0415
+    from gateway.sim.run.offline import run_offline  # noqa: PLC0415
     from gateway.sim.scenarios import SCENARIOS  # noqa: PLC0415
     from gateway.sim.scenarios.base import ScenarioError  # noqa: PLC0415
     from gateway.sim.scenarios.report import results_table, write_outputs  # noqa: PLC0415

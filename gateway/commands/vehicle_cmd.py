@@ -22,7 +22,7 @@ from gateway.config import ConfigError, GatewayConfig
 
 if TYPE_CHECKING:  # the simulation is imported only when the command runs
     from gateway.sim.params import VehicleParams
-    from gateway.sim.realtime import RealtimeResult
+    from gateway.sim.run.realtime import RealtimeResult
     from gateway.sim.scenarios.base import Scenario, ScenarioOptions
 
 EXIT_PASS = 0
@@ -104,7 +104,7 @@ def _prepare(args: argparse.Namespace) -> _Prepared | int:
 
 def _report(args: argparse.Namespace, prep: _Prepared, result: RealtimeResult) -> int:
     """Print the results and deadline statistics, write the outputs, return the exit code."""
-    from gateway.sim.realtime import MISSED_TOLERANCE_S  # noqa: PLC0415
+    from gateway.sim.run.realtime import MISSED_TOLERANCE_S  # noqa: PLC0415
     from gateway.sim.scenarios.base import all_passed  # noqa: PLC0415
     from gateway.sim.scenarios.report import results_table, write_outputs  # noqa: PLC0415
 
@@ -140,13 +140,13 @@ def _report(args: argparse.Namespace, prep: _Prepared, result: RealtimeResult) -
 
 def run(args: argparse.Namespace) -> int:
     """Run the vehicle process; see the module docstring for the exit status."""
-    from gateway.bus import BusOpenError, open_bus  # noqa: PLC0415
-    from gateway.codec import Codec  # noqa: PLC0415
-    from gateway.sim.realtime import (  # noqa: PLC0415
+    from gateway.sim.run.realtime import (  # noqa: PLC0415
         GatewayNotFoundError,
         receive_ids,
         run_realtime,
     )
+    from gateway.transport.bus import BusOpenError, open_bus  # noqa: PLC0415
+    from gateway.wire.codec import Codec  # noqa: PLC0415
 
     prep = _prepare(args)
     if isinstance(prep, int):

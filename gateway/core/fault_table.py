@@ -22,7 +22,7 @@ from gateway.core.supervision import (
     RATE_JITTER_CYCLES,
     RATE_WINDOWS_CYCLES,
 )
-from gateway.frames import GatewayState
+from gateway.wire.frames import GatewayState
 
 
 class FaultId(StrEnum):

@@ -63,8 +63,8 @@ from gateway.core.supervision import (
     VCU_DEMAND,
     Supervision,
 )
-from gateway.decode_result import Decoded, DecodeResult
-from gateway.frames import (
+from gateway.wire.decode_result import Decoded, DecodeResult
+from gateway.wire.frames import (
     AsrRequest,
     DriveDirection,
     GatewayFaults,

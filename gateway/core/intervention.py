@@ -28,7 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from gateway.frames import InterventionState
+from gateway.wire.frames import InterventionState
 
 # Half the torque monitor's default 10 Nm tolerance: a motor that misses an ASR limit
 # by a little for long is reported as LIMITED well before the same miss, grown beyond

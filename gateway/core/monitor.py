@@ -63,7 +63,7 @@ import math
 from collections import deque
 
 from gateway.config import GatewayConfig
-from gateway.frames import AsrRequest, DriveDirection, VcuDemand
+from gateway.wire.frames import AsrRequest, DriveDirection, VcuDemand
 
 INF = math.inf
 # Before the core passes the DBC's INV_Status cycle time: 10 ms (GenMsgCycleTime).

@@ -1,7 +1,7 @@
 """Receive supervision: freshness, bounded error counts and recovery, per sender.
 
 The codec has already checked each frame's DLC, CRC, alive counter, SNA and range
-(a :class:`~gateway.decode_result.DecodeError` says which failed). Here each
+(a :class:`~gateway.wire.decode_result.DecodeError` says which failed). Here each
 supervised message gets a :class:`Channel` that decides whether its sender counts
 as *valid* or *lost*:
 
@@ -58,8 +58,8 @@ from dataclasses import replace
 from enum import StrEnum
 
 from gateway.config import SupervisionConfig
-from gateway.decode_result import DecodeError, DecodeErrorKind, DecodeResult
-from gateway.frames import (
+from gateway.wire.decode_result import DecodeError, DecodeErrorKind, DecodeResult
+from gateway.wire.frames import (
     AsrRequest,
     Frame,
     InverterElectrical,

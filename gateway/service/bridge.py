@@ -48,18 +48,8 @@ from collections.abc import Callable
 
 import can
 
-from gateway.codec import Codec, EncodeError, Receiver, Transmitter
 from gateway.core import CoreOutput, GatewayCore
 from gateway.core.events import CoreEvent
-from gateway.decode_result import DecodeError
-from gateway.frames import (
-    AsrRequest,
-    Frame,
-    GatewayDiagnostics,
-    InverterCommand,
-    InverterStatus,
-    VcuDemand,
-)
 from gateway.service import events as ev
 from gateway.service.bus_supervisor import (
     BusDown,
@@ -72,6 +62,16 @@ from gateway.service.bus_supervisor import (
 from gateway.service.cyclic import CycleStats, CyclicSchedule, Pacer, TokenBucket
 from gateway.service.events import EventLog, TransitionFolder
 from gateway.service.sd_notify import NotifyError, SystemdNotifier
+from gateway.wire.codec import Codec, EncodeError, Receiver, Transmitter
+from gateway.wire.decode_result import DecodeError
+from gateway.wire.frames import (
+    AsrRequest,
+    Frame,
+    GatewayDiagnostics,
+    InverterCommand,
+    InverterStatus,
+    VcuDemand,
+)
 
 # The graceful stop ramps the torque through the core for at most this long; the unit's
 # TimeoutStopSec (5 s) leaves room for the final frames and the exit.

@@ -14,16 +14,16 @@ from pathlib import Path
 import can
 
 from gateway import __version__
-from gateway.bus import open_bus
-from gateway.codec import Codec
 from gateway.config import GatewayConfig
 from gateway.core import GatewayCore
-from gateway.frames import AsrRequest, InverterElectrical, InverterStatus, VcuDemand
-from gateway.logs import RateLimiter, get_logger
 from gateway.service import events as ev
 from gateway.service.bridge import Bridge
 from gateway.service.events import EventLog, describe_core_event
+from gateway.service.logs import RateLimiter, get_logger
 from gateway.service.sd_notify import SystemdNotifier, watchdog_settings
+from gateway.transport.bus import open_bus
+from gateway.wire.codec import Codec
+from gateway.wire.frames import AsrRequest, InverterElectrical, InverterStatus, VcuDemand
 
 # A repeated event (same name and key) is logged at most once a second; the next one
 # that gets through says how many were held back.

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field, replace
 from gateway.config import GatewayConfig
 from gateway.core import CoreOutput, GatewayCore
 from gateway.core.adaptation import AdaptationStep, adapt
-from gateway.decode_result import Decoded, DecodeError, DecodeErrorKind
-from gateway.frames import (
+from gateway.wire.decode_result import Decoded, DecodeError, DecodeErrorKind
+from gateway.wire.frames import (
     AsrRequest,
     DriveDirection,
     Frame,

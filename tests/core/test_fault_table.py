@@ -14,8 +14,8 @@ from gateway.config import GatewayConfig
 from gateway.core import fault_table
 from gateway.core.adaptation import AdaptationInputs, AdaptationParams, AdaptationState, adapt
 from gateway.core.fault_table import FAULT_TABLE, FaultId, aggregate, render_markdown
-from gateway.decode_result import DecodeErrorKind
-from gateway.frames import (
+from gateway.wire.decode_result import DecodeErrorKind
+from gateway.wire.frames import (
     GatewayFaults,
     GatewayState,
     InterventionState,

@@ -10,16 +10,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.codec import Codec
 from gateway.config import AdaptationConfig, GatewayConfig
 from gateway.core import CoreOutput, EventKind, GatewayCore, gateway_core
 from gateway.core.clock import MAX_CONTROL_STEP_S
 from gateway.core.gateway_core import _clip
 from gateway.core.map_arrays import envelope_arrays
 from gateway.core.percent import PCT_BIT, nm_to_report_pct
-from gateway.dbc import load_database
-from gateway.decode_result import Decoded, DecodeErrorKind
-from gateway.frames import (
+from gateway.wire.codec import Codec
+from gateway.wire.dbc import load_database
+from gateway.wire.decode_result import Decoded, DecodeErrorKind
+from gateway.wire.frames import (
     DriveDirection,
     GatewayState,
     InterventionState,

@@ -20,7 +20,7 @@ from gateway.core.intervention import (
     render_markdown,
     step,
 )
-from gateway.frames import InterventionState as S
+from gateway.wire.frames import InterventionState as S
 
 DT = 0.01
 QUIET = {"fault": False, "asr": False, "msr": False, "miss": False, "within": True}

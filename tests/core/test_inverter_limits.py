@@ -17,8 +17,8 @@ from gateway.config import AdaptationConfig, GatewayConfig
 from gateway.core import CoreOutput
 from gateway.core.gateway_core import ZERO_TORQUE_NM
 from gateway.core.map_arrays import envelope_arrays
-from gateway.decode_result import DecodeErrorKind
-from gateway.frames import DriveDirection, GatewayState, InverterState
+from gateway.wire.decode_result import DecodeErrorKind
+from gateway.wire.frames import DriveDirection, GatewayState, InverterState
 from tests.core.rig import (
     CYCLE_S,
     IDS,

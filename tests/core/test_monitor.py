@@ -15,7 +15,13 @@ from gateway.core.adaptation import AdaptationInputs, AdaptationParams, Adaptati
 from gateway.core.monitor import POWER_STAGE_OFF_AFTER_S, TorqueMonitor
 from gateway.core.percent import quantise_reference_nm
 from gateway.core.speed_torque_map import SpeedTorqueMap
-from gateway.frames import AsrRequest, DriveDirection, GatewayState, InterventionState, VcuDemand
+from gateway.wire.frames import (
+    AsrRequest,
+    DriveDirection,
+    GatewayState,
+    InterventionState,
+    VcuDemand,
+)
 from tests.core.rig import CYCLE_S, NO_REQUEST, Rig, asr, msr
 
 CFG = GatewayConfig()

@@ -9,11 +9,11 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass, field, replace
 
-from gateway.codec import Codec, Receiver, Transmitter
 from gateway.config import GatewayConfig
 from gateway.core import CoreOutput, GatewayCore
-from gateway.decode_result import Decoded
-from gateway.frames import (
+from gateway.wire.codec import Codec, Receiver, Transmitter
+from gateway.wire.decode_result import Decoded
+from gateway.wire.frames import (
     AsrRequest,
     DriveDirection,
     Frame,

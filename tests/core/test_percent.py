@@ -8,7 +8,6 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gateway.codec import Codec
 from gateway.core.percent import (
     PCT_BIT,
     REFERENCE_FLOOR_NM,
@@ -16,9 +15,10 @@ from gateway.core.percent import (
     pct_to_nm,
     quantise_reference_nm,
 )
-from gateway.dbc import load_database
-from gateway.decode_result import Decoded
-from gateway.frames import InterventionState, TorqueFeedback, TorqueLimits
+from gateway.wire.codec import Codec
+from gateway.wire.dbc import load_database
+from gateway.wire.decode_result import Decoded
+from gateway.wire.frames import InterventionState, TorqueFeedback, TorqueLimits
 
 CODEC = Codec()
 

@@ -9,7 +9,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.codec import Codec
 from gateway.config import AdaptationConfig, GatewayConfig, load_config
 from gateway.core.adaptation import (
     INF,
@@ -19,8 +18,9 @@ from gateway.core.adaptation import (
     adapt,
 )
 from gateway.core.percent import PCT_BIT, nm_to_report_pct
-from gateway.decode_result import Decoded
-from gateway.frames import InterventionState, TorqueFeedback
+from gateway.wire.codec import Codec
+from gateway.wire.decode_result import Decoded
+from gateway.wire.frames import InterventionState, TorqueFeedback
 from tests.core.rig import CYCLE_S, NO_REQUEST, Rig, asr, msr
 
 DEPLOY = load_config(Path(__file__).parents[2] / "deploy" / "gateway.toml")

@@ -10,7 +10,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.codec import Codec, Receiver, Transmitter
 from gateway.config import GatewayConfig, SupervisionConfig
 from gateway.core import CoreOutput, EventKind
 from gateway.core.supervision import (
@@ -23,8 +22,9 @@ from gateway.core.supervision import (
     Supervision,
     merge_asr,
 )
-from gateway.decode_result import Decoded, DecodeError, DecodeErrorKind
-from gateway.frames import (
+from gateway.wire.codec import Codec, Receiver, Transmitter
+from gateway.wire.decode_result import Decoded, DecodeError, DecodeErrorKind
+from gateway.wire.frames import (
     AsrRequest,
     DriveDirection,
     EspSteering,

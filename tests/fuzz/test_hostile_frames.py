@@ -3,7 +3,7 @@
 Hypothesis draws sequences of valid, replayed, bit-flipped, CAN FD, remote, error,
 oversized and malformed frames and mixes them into the genuine 10 ms streams of the
 ESP, the VCU and the inverter. Each sequence goes through the same receive rules and
-core as the service (:class:`gateway.sim.offline.InMemoryGateway`: acceptance set,
+core as the service (:class:`gateway.sim.run.offline.InMemoryGateway`: acceptance set,
 codec receiver with counters and CRC, supervision, adaptation, monitor). Invariants:
 
 - no exception escapes;
@@ -36,10 +36,11 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from gateway.codec import Codec, Transmitter
 from gateway.config import GatewayConfig
 from gateway.core import CoreOutput
-from gateway.frames import (
+from gateway.sim.run.offline import InMemoryGateway
+from gateway.wire.codec import Codec, Transmitter
+from gateway.wire.frames import (
     AsrRequest,
     DriveDirection,
     GatewayState,
@@ -49,7 +50,6 @@ from gateway.frames import (
     InverterStatus,
     VcuDemand,
 )
-from gateway.sim.offline import InMemoryGateway
 
 pytestmark = pytest.mark.fuzz
 

@@ -16,9 +16,9 @@ from typing import Any
 
 import can
 
-from benchmarks import unit_scheduling
-from gateway.frames import GatewayDiagnostics, GatewayFaults
-from gateway.udp_loopback import UdpLoopbackBus
+from gateway.transport.udp_loopback import UdpLoopbackBus
+from gateway.wire.frames import GatewayDiagnostics, GatewayFaults
+from lab import unit_scheduling
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import can
 import pytest
 
-from gateway.codec import Codec
 from gateway.config import CanConfig, GatewayConfig
-from gateway.frames import GatewayDiagnostics
 from gateway.service.runner import build_bridge
+from gateway.wire.codec import Codec
+from gateway.wire.frames import GatewayDiagnostics
 
 
 def _diag_cycles(indices: list[int], monkeypatch: pytest.MonkeyPatch) -> list[int]:

@@ -27,18 +27,18 @@ import pytest
 from structlog.testing import capture_logs
 
 from gateway.config import GatewayConfig, parse_config
-from gateway.frames import (
+from gateway.service.bridge import Bridge
+from gateway.service.logs import configure_logging, reset_logging
+from gateway.service.runner import build_bridge
+from gateway.wire.frames import (
     AsrRequest,
     GatewayDiagnostics,
     InterventionState,
     InverterCommand,
     TorqueFeedback,
 )
-from gateway.logs import configure_logging, reset_logging
-from gateway.service.bridge import Bridge
-from gateway.service.runner import build_bridge
-from tests.peers.stall_probe import StallProbe
-from tests.peers.vehicle import VehiclePeer
+from lab.stall_probe import StallProbe
+from lab.vehicle_peer import VehiclePeer
 from tests.service.fakes import FlakyBus
 from tests.service.harness import assert_no_unexplained_gaps, unexplained_gaps
 

@@ -17,11 +17,11 @@ import pytest
 
 from gateway.core import CoreOutput, GatewayCore
 from gateway.core.events import CoreEvent, EventKind
-from gateway.decode_result import Decoded, DecodeResult
-from gateway.frames import GatewayDiagnostics, GatewayState, InverterCommand
 from gateway.service import bridge as bridge_mod
 from gateway.service import events as ev
 from gateway.service.bus_supervisor import READ_BUDGET_PER_WAKEUP_S
+from gateway.wire.decode_result import Decoded, DecodeResult
+from gateway.wire.frames import GatewayDiagnostics, GatewayState, InverterCommand
 from tests.service.virtual_rig import PERIOD_S, Rig, running_rig
 from tests.service.virtual_time import VirtualClock, run
 

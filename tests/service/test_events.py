@@ -5,9 +5,9 @@ from __future__ import annotations
 from typing import Any
 
 from gateway.core.events import CoreEvent, EventKind
-from gateway.logs import RateLimiter
 from gateway.service import events as ev
 from gateway.service.events import EventLog, TransitionFolder, describe_core_event
+from gateway.service.logs import RateLimiter
 
 
 class _Recorder:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from gateway.frames import GatewayDiagnostics, GatewayFaults, GatewayState
+from gateway.wire.frames import GatewayDiagnostics, GatewayFaults, GatewayState
 from tests.service.harness import (
     assert_faults_only_after_stalls,
     assert_no_unexplained_gaps,

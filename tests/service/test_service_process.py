@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from gateway.frames import (
+from gateway.wire.frames import (
     AsrRequest,
     GatewayDiagnostics,
     InterventionState,
@@ -30,8 +30,8 @@ from gateway.frames import (
     InverterState,
     TorqueFeedback,
 )
-from tests.peers.stall_probe import StallProbe
-from tests.peers.vehicle import Inject, PeerControls, VehiclePeer
+from lab.stall_probe import StallProbe
+from lab.vehicle_peer import Inject, PeerControls, VehiclePeer
 from tests.service.harness import (
     REPO,
     STALL_EXPLAINS_S,
@@ -342,7 +342,7 @@ def test_bus_loss_in_a_running_service_reopens(tmp_path: Path) -> None:
     group, port = unique_udp()
     cfg = write_config(tmp_path / "gateway.toml", "udp_loopback", group, port, level="debug")
     proc = subprocess.run(
-        ["unshare", "--net", sys.executable, "-m", "tests.peers.netns_bus_loss", "--config",
+        ["unshare", "--net", sys.executable, "-m", "lab.netns_bus_loss", "--config",
          str(cfg), "--down-s", "1.0"],
         capture_output=True, text=True, timeout=60, check=False, cwd=REPO)
     assert proc.returncode == 0, proc.stderr

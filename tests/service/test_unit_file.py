@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.unit_scheduling import unit_settings
+from lab.unit_scheduling import unit_settings
 
 REPO = Path(__file__).resolve().parents[2]
 UNIT = REPO / "deploy" / "asr-gateway.service"

@@ -19,10 +19,13 @@ from typing import Any
 import can
 from structlog.testing import capture_logs
 
-from gateway.codec import Codec, Transmitter
 from gateway.config import CanConfig, GatewayConfig
-from gateway.decode_result import Decoded
-from gateway.frames import (
+from gateway.service.bridge import Bridge
+from gateway.service.logs import configure_logging, reset_logging
+from gateway.service.runner import build_bridge
+from gateway.wire.codec import Codec, Transmitter
+from gateway.wire.decode_result import Decoded
+from gateway.wire.frames import (
     AsrRequest,
     DriveDirection,
     Frame,
@@ -32,9 +35,6 @@ from gateway.frames import (
     InverterStatus,
     VcuDemand,
 )
-from gateway.logs import configure_logging, reset_logging
-from gateway.service.bridge import Bridge
-from gateway.service.runner import build_bridge
 from tests.service.fakes import FdBus
 from tests.service.virtual_time import VirtualClock
 

@@ -12,15 +12,15 @@ from dataclasses import dataclass
 
 import pytest
 
-from gateway.codec import Codec, Receiver, Transmitter
-from gateway.decode_result import Decoded, DecodeError, DecodeErrorKind
-from gateway.frames import AsrRequest, InterventionState, TorqueFeedback, TorqueLimits
 from gateway.sim.ecus.esp import ESP_CYCLE_S, EspEcu, EspOutput, EspTuning
 from gateway.sim.ecus.esp_supervision import DegradedReason
 from gateway.sim.ecus.sensors import EspSensors
 from gateway.sim.ecus.wheels import Quad
 from gateway.sim.ecus.yaw_hook import YawInputs, YawIntervention
 from gateway.sim.params import default_vehicle_params
+from gateway.wire.codec import Codec, Receiver, Transmitter
+from gateway.wire.decode_result import Decoded, DecodeError, DecodeErrorKind
+from gateway.wire.frames import AsrRequest, InterventionState, TorqueFeedback, TorqueLimits
 
 REF_NM = 260.0
 

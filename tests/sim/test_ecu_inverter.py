@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import pytest
 
-from gateway.codec import Codec, Receiver, Transmitter
-from gateway.decode_result import Decoded
-from gateway.frames import InverterCommand, InverterMode, InverterState
 from gateway.sim.ecus.inverter_ecu import (
     COMMAND_TIMEOUT_S,
     FAULT_COMMAND_TIMEOUT,
@@ -16,6 +13,9 @@ from gateway.sim.ecus.inverter_ecu import (
 )
 from gateway.sim.models.inverter_model import InverterModel
 from gateway.sim.params import default_vehicle_params
+from gateway.wire.codec import Codec, Receiver, Transmitter
+from gateway.wire.decode_result import Decoded
+from gateway.wire.frames import InverterCommand, InverterMode, InverterState
 
 DT = 0.001
 SPEED_RADPS = 200.0  # about 1,900 rpm

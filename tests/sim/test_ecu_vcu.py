@@ -6,11 +6,11 @@ import itertools
 
 import pytest
 
-from gateway.codec import Codec, Receiver, Transmitter
 from gateway.config import GatewayConfig
-from gateway.decode_result import Decoded
-from gateway.frames import DriveDirection
 from gateway.sim.ecus.vcu import VCU_CYCLE_S, Vcu, VcuTuning
+from gateway.wire.codec import Codec, Receiver, Transmitter
+from gateway.wire.decode_result import Decoded
+from gateway.wire.frames import DriveDirection
 
 
 def vcu() -> Vcu:

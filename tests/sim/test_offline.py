@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gateway.cli import main
-from gateway.sim.offline import run_offline
+from gateway.sim.run.offline import run_offline
 from gateway.sim.scenarios import SCENARIOS
 from gateway.sim.scenarios.base import ScenarioOptions
 from gateway.sim.trace import COLUMN_NAMES, TraceError, TraceRecorder, read_csv

@@ -14,13 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gateway.bus import open_bus
 from gateway.cli import main
-from gateway.codec import Codec
 from gateway.config import CanConfig, GatewayConfig, load_config
-from gateway.frames import GatewayFaults
 from gateway.sim.params import default_vehicle_params
-from gateway.sim.realtime import (
+from gateway.sim.run.realtime import (
     MIN_FRAME_SPACING_S,
     GatewayNotFoundError,
     PacingStats,
@@ -30,6 +27,9 @@ from gateway.sim.realtime import (
 )
 from gateway.sim.scenarios import SCENARIOS
 from gateway.sim.scenarios.base import ScenarioOptions
+from gateway.transport.bus import open_bus
+from gateway.wire.codec import Codec
+from gateway.wire.frames import GatewayFaults
 from tests.core.rig import NO_REQUEST
 from tests.service.harness import STALL_EXPLAINS_S, TIMEOUT_FAULTS
 

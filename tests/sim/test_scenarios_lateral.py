@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from gateway.sim.offline import RunResult, run_offline
 from gateway.sim.params import default_vehicle_params
+from gateway.sim.run.offline import RunResult, run_offline
 from gateway.sim.scenarios import SCENARIOS
 from gateway.sim.scenarios.base import ScenarioError, ScenarioOptions
 from gateway.sim.scenarios.sis import a_from_criteria, linear_a_deg

@@ -7,8 +7,8 @@ import functools
 import numpy as np
 import pytest
 
-from gateway.sim.offline import RunResult, run_offline
 from gateway.sim.params import GRAVITY_MPS2, default_vehicle_params
+from gateway.sim.run.offline import RunResult, run_offline
 from gateway.sim.scenarios import SCENARIOS
 from gateway.sim.scenarios.base import ScenarioError, ScenarioOptions
 from gateway.sim.scenarios.launch import mu_limited_accel_mps2

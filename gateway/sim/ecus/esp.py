@@ -43,17 +43,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from gateway.decode_result import Decoded, DecodeResult
-from gateway.frames import (
-    AsrRequest,
-    EspDynamics,
-    EspSteering,
-    Frame,
-    InterventionState,
-    TorqueFeedback,
-    TorqueLimits,
-    WheelSpeeds,
-)
 from gateway.sim.ecus.esp_supervision import (
     DegradedReason,
     GatewaySupervision,
@@ -69,6 +58,17 @@ from gateway.sim.ecus.yaw_hook import (
     YawIntervention,
 )
 from gateway.sim.params import VehicleParams
+from gateway.wire.decode_result import Decoded, DecodeResult
+from gateway.wire.frames import (
+    AsrRequest,
+    EspDynamics,
+    EspSteering,
+    Frame,
+    InterventionState,
+    TorqueFeedback,
+    TorqueLimits,
+    WheelSpeeds,
+)
 
 ESP_CYCLE_S = 0.01  # DBC GenMsgCycleTime of every ESP frame
 NO_REDUCTION_PCT = 100.0  # torque target sent while ASR is not requesting: no limit

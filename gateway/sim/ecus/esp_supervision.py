@@ -26,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import Enum
 
-from gateway.frames import InterventionState, TorqueFeedback, TorqueLimits
+from gateway.wire.frames import InterventionState, TorqueFeedback, TorqueLimits
 
 
 class DegradedReason(Enum):

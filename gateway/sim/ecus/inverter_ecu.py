@@ -27,16 +27,16 @@ from __future__ import annotations
 import math
 
 from gateway.core.motor_equations import DQ_POWER_FACTOR
-from gateway.decode_result import Decoded, DecodeResult
-from gateway.frames import (
+from gateway.sim.models.inverter_model import InverterModel
+from gateway.sim.params import MotorParams
+from gateway.wire.decode_result import Decoded, DecodeResult
+from gateway.wire.frames import (
     InverterCommand,
     InverterElectrical,
     InverterMode,
     InverterState,
     InverterStatus,
 )
-from gateway.sim.models.inverter_model import InverterModel
-from gateway.sim.params import MotorParams
 
 RADPS_TO_RPM = 60.0 / (2.0 * math.pi)
 # Five missed 10 ms commands: longer than bus jitter, short enough that a dead gateway

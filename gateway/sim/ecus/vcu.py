@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from gateway.config import SpeedTorqueMapConfig
 from gateway.core.speed_torque_map import SpeedTorqueMap
-from gateway.frames import DriveDirection, VcuDemand
+from gateway.wire.frames import DriveDirection, VcuDemand
 
 VCU_CYCLE_S = 0.01  # DBC GenMsgCycleTime of VCU_Demand
 # DBC range of DriverTorqueDemand (Nm) and AcceleratorPedal (%).

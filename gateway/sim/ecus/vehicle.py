@@ -13,14 +13,6 @@ from __future__ import annotations
 import math
 
 from gateway.config import SpeedTorqueMapConfig
-from gateway.decode_result import Decoded, DecodeResult
-from gateway.frames import (
-    Frame,
-    GatewayDiagnostics,
-    GatewayState,
-    InterventionState,
-    InverterMode,
-)
 from gateway.sim.ecus.esp import EspEcu, EspOutput, EspTuning
 from gateway.sim.ecus.inverter_ecu import InverterEcu
 from gateway.sim.ecus.sensors import EspSensors
@@ -38,6 +30,14 @@ from gateway.sim.models.single_track import (
 )
 from gateway.sim.params import VehicleParams
 from gateway.sim.scenarios.base import DriverCommand, DriverView, ScenarioSetup
+from gateway.wire.decode_result import Decoded, DecodeResult
+from gateway.wire.frames import (
+    Frame,
+    GatewayDiagnostics,
+    GatewayState,
+    InterventionState,
+    InverterMode,
+)
 
 PHYSICS_DT_S = 0.001  # 1 kHz physics
 ECU_CYCLE_S = 0.01  # every ECU frame of the DBC has a 10 ms cycle

@@ -1,8 +1,8 @@
 """What a scenario is: set-up (road, initial state, driver program) and pass/fail criteria.
 
 A scenario is pure: :meth:`Scenario.setup` builds the run from the options and the
-vehicle parameters, the runner (:mod:`gateway.sim.offline` or
-:mod:`gateway.sim.realtime`) runs it, and :meth:`Scenario.evaluate` judges the trace.
+vehicle parameters, the runner (:mod:`gateway.sim.run.offline` or
+:mod:`gateway.sim.run.realtime`) runs it, and :meth:`Scenario.evaluate` judges the trace.
 """
 
 from __future__ import annotations

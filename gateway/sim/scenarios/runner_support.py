@@ -37,7 +37,7 @@ def resolve_swd_a(scenario: str, options: ScenarioOptions, params: VehicleParams
     """
     if scenario != "swd" or options.swa_a_deg is not None:
         return options
-    from gateway.sim.offline import run_offline  # noqa: PLC0415 - avoid an import cycle
+    from gateway.sim.run.offline import run_offline  # noqa: PLC0415 - avoid an import cycle
     from gateway.sim.scenarios.sis import SIS, a_from_criteria  # noqa: PLC0415
 
     report("swd: no --a-deg given, finding A with an offline sis first")
