@@ -24,6 +24,9 @@ from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from gateway.physics.motor_equations import DQ_TORQUE_PER_BACK_EMF, DqMotor
+from gateway.wire import percent
+
 # Percent of peak power (and of peak-current torque) a map row may exceed: published maps
 # are measured curves and are rounded, so an exact bound would reject honest data.
 DEFAULT_POWER_TOLERANCE_PCT = 5.0
@@ -56,9 +59,6 @@ MAX_CURRENT_LIMIT_TORQUE_NM = 10_000.0
 # drives (about 1 MW). Above it the value is a unit mistake (W for kW), and the power
 # checks (kW * 1e3 * tolerance) stay finite.
 MAX_POWER_KW = 10_000.0
-# Amplitude-invariant dq (gateway.core.motor_equations): P = 3/2 (v_d i_d + v_q i_q), so
-# T = K_t i_q and the back-EMF power 3/2 K_b w i_q balance when K_t = 3/2 K_b.
-DQ_TORQUE_PER_BACK_EMF = 1.5
 # How far K_t may be from 1.5 K_b, percent of K_t: the two are measured by different tests
 # (torque per ampere on a dynamometer, open-circuit back-EMF) and magnet temperature and
 # saturation move them by one or two percent; a wrong convention or unit is 18 % or more.
@@ -140,7 +140,7 @@ class MotorConfig(_Frozen):
     """Traction motor and transmission constants, eqs. (12)-(14) of the paper.
 
     dq quantities are amplitude-invariant (phase peak values, P = 3/2 (v_d i_d + v_q i_q);
-    see :mod:`gateway.core.motor_equations`), so the power balance is K_t = 1.5 K_b.
+    see :mod:`gateway.physics.motor_equations`), so the power balance is K_t = 1.5 K_b.
     """
 
     torque_constant_nm_per_a: PositiveFloat = Field(
@@ -336,10 +336,6 @@ class AdaptationConfig(_Frozen):
     @field_validator("fixed_reference_torque_nm")
     @classmethod
     def _reference_fits_the_signal(cls, torque_nm: float) -> float:
-        # The signal's range and grid live with the conversions; gateway.core imports this
-        # module, so it is imported when the first file is checked.
-        from gateway.core import percent  # noqa: PLC0415
-
         signal = (f"the ReferenceTorque signal carries {percent.REFERENCE_FLOOR_NM:g}.."
                   f"{percent.REFERENCE_MAX_NM:g} Nm in {percent.REFERENCE_BIT_NM:g} Nm steps")
         if torque_nm > percent.REFERENCE_MAX_NM:
@@ -473,10 +469,6 @@ class GatewayConfig(_Frozen):
         The rows and points between them (the table is interpolated) are checked with the
         core's own equations, so the check judges the map as the gateway will run it.
         """
-        # Imported here: the core imports this module, so a module-level import would be
-        # circular; by the time a configuration is validated both are loaded.
-        from gateway.core.motor_equations import DqMotor  # noqa: PLC0415
-
         stm = self.speed_torque_map
         mo = self.motor
         margin = 1.0 + stm.power_tolerance_pct / 100.0

@@ -47,13 +47,6 @@ from gateway.core.clock import ClockAnomaly, CoreClock
 from gateway.core.events import CoreEvent, EventKind
 from gateway.core.fault_table import FAULT_BIT, FaultId
 from gateway.core.monitor import TorqueMonitor
-from gateway.core.motor_equations import DqMotor, FieldWeakening, current_limit_torque_nm
-from gateway.core.percent import (
-    REFERENCE_FLOOR_NM,
-    nm_to_report_pct,
-    pct_to_nm,
-    quantise_reference_nm,
-)
 from gateway.core.speed_torque_map import Envelope, SpeedTorqueMap
 from gateway.core.supervision import (
     ASR,
@@ -63,6 +56,7 @@ from gateway.core.supervision import (
     VCU_DEMAND,
     Supervision,
 )
+from gateway.physics.motor_equations import DqMotor, FieldWeakening, current_limit_torque_nm
 from gateway.wire.decode_result import Decoded, DecodeResult
 from gateway.wire.frames import (
     AsrRequest,
@@ -77,6 +71,12 @@ from gateway.wire.frames import (
     TorqueFeedback,
     TorqueLimits,
     VcuDemand,
+)
+from gateway.wire.percent import (
+    REFERENCE_FLOOR_NM,
+    nm_to_report_pct,
+    pct_to_nm,
+    quantise_reference_nm,
 )
 
 # One bit of TorqueCommand: a command this small counts as zero for standby and stop.

@@ -1,7 +1,7 @@
 """Independent torque monitor (E-Gas "level 2"): a second, simpler path to the same answer.
 
 It shares no functions with the adaptation path (:mod:`gateway.core.adaptation`,
-:mod:`gateway.core.percent`, :mod:`gateway.core.speed_torque_map`): it has its own
+:mod:`gateway.wire.percent`, :mod:`gateway.core.speed_torque_map`): it has its own
 interpolation of the motoring curve (for the ``available`` reference), its own
 percent conversion and its own ramps, so one mistake cannot be in both. It watches
 for unintended *propulsion*, the hazard E-Gas level 2 is about. In oriented Nm

@@ -25,7 +25,8 @@ from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from gateway.config import DQ_TORQUE_PER_BACK_EMF, POWER_BALANCE_TOLERANCE_PCT
+from gateway.config import POWER_BALANCE_TOLERANCE_PCT
+from gateway.physics.motor_equations import DQ_TORQUE_PER_BACK_EMF
 
 GRAVITY_MPS2 = 9.80665  # standard gravity (CGPM 1901): the loads are quoted against it
 RPM_TO_RADPS = 2.0 * math.pi / 60.0

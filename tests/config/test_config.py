@@ -33,15 +33,15 @@ from gateway.config import (
     load_config,
     parse_config,
 )
-from gateway.core.percent import (
+from gateway.service import runner
+from gateway.wire.codec import Codec
+from gateway.wire.frames import DriveDirection
+from gateway.wire.percent import (
     REFERENCE_BIT_NM,
     REFERENCE_FLOOR_NM,
     REFERENCE_MAX_NM,
     quantise_reference_nm,
 )
-from gateway.service import runner
-from gateway.wire.codec import Codec
-from gateway.wire.frames import DriveDirection
 from tests.core.rig import NO_REQUEST, Rig, asr, msr
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "deploy" / "gateway.toml"

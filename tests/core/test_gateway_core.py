@@ -15,7 +15,6 @@ from gateway.core import CoreOutput, EventKind, GatewayCore, gateway_core
 from gateway.core.clock import MAX_CONTROL_STEP_S
 from gateway.core.gateway_core import _clip
 from gateway.core.map_arrays import envelope_arrays
-from gateway.core.percent import PCT_BIT, nm_to_report_pct
 from gateway.wire.codec import Codec
 from gateway.wire.dbc import load_database
 from gateway.wire.decode_result import Decoded, DecodeErrorKind
@@ -28,6 +27,7 @@ from gateway.wire.frames import (
     TorqueFeedback,
     TorqueLimits,
 )
+from gateway.wire.percent import PCT_BIT, nm_to_report_pct
 from tests.core.rig import CYCLE_S, NO_REQUEST, Rig, asr, decoded, msr, rejected
 
 CFG = GatewayConfig()

@@ -13,7 +13,6 @@ from gateway.config import AdaptationConfig, GatewayConfig
 from gateway.core import monitor as monitor_module
 from gateway.core.adaptation import AdaptationInputs, AdaptationParams, AdaptationState, adapt
 from gateway.core.monitor import POWER_STAGE_OFF_AFTER_S, TorqueMonitor
-from gateway.core.percent import quantise_reference_nm
 from gateway.core.speed_torque_map import SpeedTorqueMap
 from gateway.wire.frames import (
     AsrRequest,
@@ -22,6 +21,7 @@ from gateway.wire.frames import (
     InterventionState,
     VcuDemand,
 )
+from gateway.wire.percent import quantise_reference_nm
 from tests.core.rig import CYCLE_S, NO_REQUEST, Rig, asr, msr
 
 CFG = GatewayConfig()

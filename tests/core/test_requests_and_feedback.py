@@ -17,10 +17,10 @@ from gateway.core.adaptation import (
     AdaptationState,
     adapt,
 )
-from gateway.core.percent import PCT_BIT, nm_to_report_pct
 from gateway.wire.codec import Codec
 from gateway.wire.decode_result import Decoded
 from gateway.wire.frames import InterventionState, TorqueFeedback
+from gateway.wire.percent import PCT_BIT, nm_to_report_pct
 from tests.core.rig import CYCLE_S, NO_REQUEST, Rig, asr, msr
 
 DEPLOY = load_config(Path(__file__).parents[2] / "deploy" / "gateway.toml")

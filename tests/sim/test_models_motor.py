@@ -7,7 +7,7 @@ import math
 import pytest
 
 from gateway.config import MotorConfig
-from gateway.core.motor_equations import field_weakening
+from gateway.physics.motor_equations import field_weakening
 from gateway.sim.models.battery import terminal_voltage_v
 from gateway.sim.models.inverter_model import InverterModel
 from gateway.sim.models.motor import (

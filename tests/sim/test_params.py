@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from gateway.config import GatewayConfig
-from gateway.core.motor_equations import DQ_POWER_FACTOR
+from gateway.physics.motor_equations import DQ_POWER_FACTOR
 from gateway.sim.ecus import inverter_ecu
 from gateway.sim.models import inverter_model
 from gateway.sim.models.tyre import pacejka

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 
-from gateway.core.motor_equations import DQ_POWER_FACTOR
+from gateway.physics.motor_equations import DQ_POWER_FACTOR
 from gateway.sim.models.inverter_model import InverterModel
 from gateway.sim.params import MotorParams
 from gateway.wire.decode_result import Decoded, DecodeResult

@@ -1,6 +1,6 @@
 """The simulated inverter: torque command -> dq current control -> motor (12)-(13).
 
-Amplitude-invariant dq, as the gateway (:mod:`gateway.core.motor_equations`, the same
+Amplitude-invariant dq, as the gateway (:mod:`gateway.physics.motor_equations`, the same
 closed form and the same constants). Per step:
 1. the torque command is limited by the speed-torque envelope (the inverter's own map,
    battery charge power, regen fade) and by the peak current, then i_q* = T* / K_t;
@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 
-from gateway.core.motor_equations import DQ_POWER_FACTOR, DqMotor
+from gateway.physics.motor_equations import DQ_POWER_FACTOR, DqMotor
 from gateway.sim.models.battery import terminal_voltage_v
 from gateway.sim.models.motor import current_decay
 from gateway.sim.models.torque_map import SpeedTorqueEnvelope

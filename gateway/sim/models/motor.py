@@ -12,7 +12,7 @@ the 1 ms step, but the exact form needs no such assumption.
 
 Field weakening: above the speed where the back-EMF K_b w_m would exceed the voltage the
 inverter can apply, the drive injects a negative d-axis current, and the back-EMF term of
-(12) becomes K_b w_m + w_e L_d i_d (amplitude-invariant dq, :mod:`gateway.core.motor_equations`
+(12) becomes K_b w_m + w_e L_d i_d (amplitude-invariant dq, :mod:`gateway.physics.motor_equations`
 holds the convention and the closed form the simulated inverter uses). Torque above base
 speed is bounded by the speed-torque map, as in the real drive.
 """

@@ -31,22 +31,64 @@ meets the ellipse for a q-current, and whether it also lies inside the circle.
 from __future__ import annotations
 
 import math
-
-from gateway.config import DQ_TORQUE_PER_BACK_EMF, MotorConfig
+from typing import Protocol
 
 RPM_TO_RAD_PER_S: float = 2.0 * math.pi / 60.0
-# 3/2 of the amplitude-invariant dq transform: P = 3/2 (v_d i_d + v_q i_q), T = 3/2 p psi i_q.
+# 3/2 of the amplitude-invariant dq transform: P = 3/2 (v_d i_d + v_q i_q), T = 3/2 p psi i_q,
+# so T = K_t i_q and the back-EMF power 3/2 K_b w i_q balance when K_t = 3/2 K_b.
+DQ_TORQUE_PER_BACK_EMF: float = 1.5
 DQ_POWER_FACTOR: float = DQ_TORQUE_PER_BACK_EMF
+
+
+class MotorConstants(Protocol):
+    """The motor constants the equations read (the gateway's ``[motor]`` section has them).
+
+    A protocol, so that the configuration can check itself with these equations while the
+    equations know nothing of the configuration.
+    """
+
+    @property
+    def torque_constant_nm_per_a(self) -> float:
+        """K_t (Nm/A)."""
+
+    @property
+    def back_emf_v_s_per_rad(self) -> float:
+        """K_b, peak phase V per mechanical rad/s."""
+
+    @property
+    def q_resistance_ohm(self) -> float:
+        """Stator resistance per phase (Ohm)."""
+
+    @property
+    def d_inductance_h(self) -> float:
+        """d-axis inductance L_d (H)."""
+
+    @property
+    def q_inductance_h(self) -> float:
+        """q-axis inductance L_q (H)."""
+
+    @property
+    def pole_pairs(self) -> int:
+        """Pole pairs p."""
+
+    @property
+    def peak_current_a(self) -> float:
+        """Peak phase current (A), the current circle."""
+
+    @property
+    def voltage_utilisation(self) -> float:
+        """Fraction of V_dc the modulation reaches (0.577 for SVM)."""
+
 
 _sqrt = math.sqrt
 
 
-def iq_from_torque_a(torque_nm: float, motor: MotorConfig) -> float:
+def iq_from_torque_a(torque_nm: float, motor: MotorConstants) -> float:
     """q-axis current (A) for a shaft torque (Nm): T_m = K_t i_q (13)."""
     return torque_nm / motor.torque_constant_nm_per_a
 
 
-def current_limit_torque_nm(motor: MotorConfig) -> float:
+def current_limit_torque_nm(motor: MotorConstants) -> float:
     """Largest torque magnitude (Nm) the peak current allows: K_t * I_peak (13), at i_d = 0."""
     return motor.torque_constant_nm_per_a * motor.peak_current_a
 
@@ -134,7 +176,8 @@ class DqMotor:
     """The motor constants (12)-(13) in the amplitude-invariant dq frame, looked up once.
 
     Plain floats so the simulated inverter, the configuration check and the per-cycle path
-    share one implementation; :meth:`from_config` takes the gateway's :class:`MotorConfig`.
+    share one implementation; :meth:`from_config` takes any :class:`MotorConstants`, such as
+    the gateway's ``MotorConfig``.
     """
 
     __slots__ = ("back_emf_v_s_per_rad", "d_inductance_h", "peak_current_a", "pole_pairs",
@@ -152,7 +195,7 @@ class DqMotor:
         self.peak_current_a = peak_current_a
 
     @classmethod
-    def from_config(cls, motor: MotorConfig) -> DqMotor:
+    def from_config(cls, motor: MotorConstants) -> DqMotor:
         """Take the constants of the gateway's motor configuration."""
         return cls(resistance_ohm=motor.q_resistance_ohm, d_inductance_h=motor.d_inductance_h,
                    q_inductance_h=motor.q_inductance_h, pole_pairs=motor.pole_pairs,
@@ -209,7 +252,7 @@ class FieldWeakening:
 
 
 def field_weakening(iq_a: float, speed_rpm: float, dc_voltage_v: float,
-                    motor: MotorConfig) -> tuple[float, float, bool]:
+                    motor: MotorConstants) -> tuple[float, float, bool]:
     """(i_d A, required voltage V, feasible) for ``iq_a`` (A) at ``speed_rpm`` and ``dc_voltage_v``.
 
     The one-off form of :meth:`VoltageEllipse.solve`: builds the ellipse for the call.

@@ -8,17 +8,17 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gateway.core.percent import (
+from gateway.wire.codec import Codec
+from gateway.wire.dbc import load_database
+from gateway.wire.decode_result import Decoded
+from gateway.wire.frames import InterventionState, TorqueFeedback, TorqueLimits
+from gateway.wire.percent import (
     PCT_BIT,
     REFERENCE_FLOOR_NM,
     nm_to_report_pct,
     pct_to_nm,
     quantise_reference_nm,
 )
-from gateway.wire.codec import Codec
-from gateway.wire.dbc import load_database
-from gateway.wire.decode_result import Decoded
-from gateway.wire.frames import InterventionState, TorqueFeedback, TorqueLimits
 
 CODEC = Codec()
 

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gateway.config import POWER_BALANCE_TOLERANCE_PCT, MotorConfig
-from gateway.core.motor_equations import (
+from gateway.physics.motor_equations import (
     DQ_POWER_FACTOR,
     DqMotor,
     current_limit_torque_nm,
