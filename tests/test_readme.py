@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from gateway.commands.check_config import reference_markdown
+from gateway.config.reference import reference_markdown
 from gateway.core import fault_table, intervention
 from gateway.sim.trace import column_reference_markdown
 from gateway.wire.dbc import load_database

@@ -81,7 +81,6 @@ def load_gateway_config(path: Path | None) -> GatewayConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; see the module docstring for the exit status."""
-    from gateway.sim.params import VehicleParamsError  # noqa: PLC0415
     from gateway.sim.run.offline import run_offline  # noqa: PLC0415
     from gateway.sim.scenarios import SCENARIOS  # noqa: PLC0415
     from gateway.sim.scenarios.base import ScenarioError  # noqa: PLC0415
@@ -95,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = load_gateway_config(args.config)
         params = load_params(args.params)
-    except (ConfigError, VehicleParamsError) as exc:
+    except ConfigError as exc:
         print(exc.render(), file=sys.stderr)
         return EXIT_USAGE
     scenario = SCENARIOS[args.scenario]

@@ -73,7 +73,6 @@ class _Prepared:
 
 def _prepare(args: argparse.Namespace) -> _Prepared | int:
     """Load configuration, parameters and scenario options; an exit code when bad."""
-    from gateway.sim.params import VehicleParamsError  # noqa: PLC0415
     from gateway.sim.scenarios import SCENARIOS  # noqa: PLC0415
     from gateway.sim.scenarios.base import ScenarioError  # noqa: PLC0415
     from gateway.sim.scenarios.runner_support import (  # noqa: PLC0415
@@ -88,7 +87,7 @@ def _prepare(args: argparse.Namespace) -> _Prepared | int:
     try:
         cfg = load_gateway_config(args.config)
         params = load_params(args.params)
-    except (ConfigError, VehicleParamsError) as exc:
+    except ConfigError as exc:
         print(exc.render(), file=sys.stderr)
         return EXIT_USAGE
     scenario = SCENARIOS[args.scenario]

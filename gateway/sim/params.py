@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
@@ -25,7 +24,8 @@ from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from gateway.config import POWER_BALANCE_TOLERANCE_PCT
+from gateway.config import POWER_BALANCE_TOLERANCE_PCT, ConfigError, read_toml
+from gateway.config.loading import parse_toml
 from gateway.physics.motor_equations import DQ_TORQUE_PER_BACK_EMF
 
 GRAVITY_MPS2 = 9.80665  # standard gravity (CGPM 1901): the loads are quoted against it
@@ -321,21 +321,7 @@ class ParamSource:
     reason: str  # the citation (published) or how it was estimated (estimate)
 
 
-class VehicleParamsError(Exception):
-    """A parameter file that cannot be used; the message names the file and each bad entry."""
-
-    def __init__(self, origin: str, problems: list[str]) -> None:
-        self.origin = origin
-        self.problems = problems
-        super().__init__(self.render())
-
-    def render(self) -> str:
-        """One line per problem under the file name."""
-        lines = [f"vehicle parameter error in {self.origin}:"]
-        lines.extend(f"  {p}" for p in self.problems[:20])
-        if len(self.problems) > 20:
-            lines.append(f"  ... and {len(self.problems) - 20} more")
-        return "\n".join(lines)
+PARAMS_KIND = "vehicle parameter"  # the first line of a bad file's message says so
 
 
 def _is_leaf(node: object) -> bool:
@@ -394,14 +380,14 @@ def parse_vehicle_params(
 ) -> tuple[VehicleParams, tuple[ParamSource, ...]]:
     """Validate parsed TOML data: the parameters and the source marking of each.
 
-    Raises :class:`VehicleParamsError` listing every unmarked, unknown, missing or invalid
+    Raises :class:`~gateway.config.ConfigError` listing every unmarked, unknown, missing or invalid
     parameter by its dotted path.
     """
     problems: list[str] = []
     sources: list[ParamSource] = []
     plain = _unwrap(data, "", sources, problems)
     if problems:
-        raise VehicleParamsError(origin, problems)
+        raise ConfigError(origin, problems, PARAMS_KIND)
     try:
         params = VehicleParams.model_validate(plain)
     except ValidationError as exc:
@@ -414,27 +400,17 @@ def parse_vehicle_params(
             else:
                 reason = str(err["msg"]).removeprefix("Value error, ")
                 problems.append(f"{where} = {err.get('input')!r}: {reason}")
-        raise VehicleParamsError(origin, problems) from None
+        raise ConfigError(origin, problems, PARAMS_KIND) from None
     return params, tuple(sources)
 
 
-def _parse_text(text: str, origin: str) -> tuple[VehicleParams, tuple[ParamSource, ...]]:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise VehicleParamsError(origin, [f"TOML syntax error: {exc}"]) from None
-    return parse_vehicle_params(data, origin)
-
-
 def load_vehicle_params_with_sources(path: Path) -> tuple[VehicleParams, tuple[ParamSource, ...]]:
-    """Load a parameter file: the parameters and the source marking of each."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise VehicleParamsError(str(path), ["file not found"]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise VehicleParamsError(str(path), [f"cannot read file: {exc}"]) from None
-    return _parse_text(text, str(path))
+    """Load a parameter file: the parameters and the source marking of each.
+
+    The file is read as the gateway configuration is (:func:`gateway.config.read_toml`):
+    bounded, UTF-8, each problem on its own line under the file name.
+    """
+    return parse_vehicle_params(read_toml(path, PARAMS_KIND), str(path))
 
 
 def load_vehicle_params(path: Path) -> VehicleParams:
@@ -450,7 +426,8 @@ def default_params_text() -> str:
 @lru_cache(maxsize=1)
 def default_vehicle_params_with_sources() -> tuple[VehicleParams, tuple[ParamSource, ...]]:
     """Return the shipped parameters and their source markings (parsed once, immutable)."""
-    return _parse_text(default_params_text(), f"gateway.sim/{DEFAULT_PARAMS_RESOURCE}")
+    origin = f"gateway.sim/{DEFAULT_PARAMS_RESOURCE}"
+    return parse_vehicle_params(parse_toml(default_params_text(), origin, PARAMS_KIND), origin)
 
 
 def default_vehicle_params() -> VehicleParams:

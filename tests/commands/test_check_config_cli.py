@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from gateway import cli
-from gateway.commands.check_config import field_docs
+from gateway.config.reference import field_docs
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "deploy" / "gateway.toml"
 ROWS_WITH_NEGATIVE_TORQUE = (

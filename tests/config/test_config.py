@@ -20,9 +20,7 @@ from hypothesis import strategies as st
 from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
 
-from gateway.commands.check_config import field_docs
 from gateway.config import (
-    MAX_CONFIG_FILE_BYTES,
     AdaptationConfig,
     CanConfig,
     ConfigError,
@@ -33,6 +31,8 @@ from gateway.config import (
     load_config,
     parse_config,
 )
+from gateway.config.loading import MAX_CONFIG_FILE_BYTES
+from gateway.config.reference import field_docs
 from gateway.service import runner
 from gateway.wire.codec import Codec
 from gateway.wire.frames import DriveDirection

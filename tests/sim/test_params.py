@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from gateway.config import GatewayConfig
+from gateway.config import ConfigError, GatewayConfig
 from gateway.physics.motor_equations import DQ_POWER_FACTOR
 from gateway.sim.ecus import inverter_ecu
 from gateway.sim.models import inverter_model
@@ -19,7 +19,6 @@ from gateway.sim.models.tyre import pacejka
 from gateway.sim.params import (
     GRAVITY_MPS2,
     VehicleParams,
-    VehicleParamsError,
     default_params_text,
     default_vehicle_params,
     default_vehicle_params_with_sources,
@@ -60,7 +59,7 @@ def _model_fields(model: type[Any], prefix: str = "") -> set[str]:
 
 
 def _problems(data: dict[str, Any]) -> list[str]:
-    with pytest.raises(VehicleParamsError) as info:
+    with pytest.raises(ConfigError) as info:
         parse_vehicle_params(data, "test.toml")
     return info.value.problems
 
@@ -264,12 +263,12 @@ def test_invalid_values_are_named() -> None:
 
 
 def test_file_errors_are_reported(tmp_path: Path) -> None:
-    """A missing file and a TOML syntax error raise VehicleParamsError naming the file."""
-    with pytest.raises(VehicleParamsError, match="file not found"):
+    """A missing file and a TOML syntax error raise ConfigError naming the file."""
+    with pytest.raises(ConfigError, match="file not found"):
         load_vehicle_params(tmp_path / "nope.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[chassis\nmass_kg = 1", encoding="utf-8")
-    with pytest.raises(VehicleParamsError, match=r"bad\.toml:\n  TOML syntax error"):
+    with pytest.raises(ConfigError, match=r"bad\.toml:\n  TOML syntax error"):
         load_vehicle_params(bad)
 
 

@@ -13,7 +13,7 @@ from gateway.sim.scenarios.base import ScenarioError, ScenarioOptions
 
 
 def load_params(path: Path | None) -> VehicleParams:
-    """Load the vehicle parameters: the shipped file or ``path`` (VehicleParamsError)."""
+    """Load the vehicle parameters: the shipped file or ``path`` (ConfigError)."""
     return default_vehicle_params() if path is None else load_vehicle_params(path)
 
 

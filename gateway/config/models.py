@@ -1,29 +1,21 @@
-"""Gateway configuration: frozen pydantic models loaded from one TOML file.
+"""Gateway configuration models: frozen pydantic models, one per TOML section.
 
 Every field carries its unit in its name. Types are strict (a TOML string is never read
-as a number, a number never as a boolean). A bad file fails at start with a
-:class:`ConfigError` that names the file, the field path, the bad value and the reason;
-every field has a documented default, so an empty file is a valid configuration.
+as a number, a number never as a boolean). Every field has a documented default, so an
+empty file is a valid configuration. Loading and the error messages are in
+:mod:`gateway.config.loading` and :mod:`gateway.config.errors`.
 """
 
 from __future__ import annotations
 
-import difflib
-import errno
 import ipaddress
 import math
-import os
 import re
-import reprlib
-import stat
-import sys
-import tomllib
-import typing
-from pathlib import Path
-from typing import Annotated, Any, Literal, Self
+from typing import Annotated, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from gateway.config.errors import FieldCheckError
 from gateway.physics.motor_equations import DQ_TORQUE_PER_BACK_EMF, DqMotor
 from gateway.wire import percent
 
@@ -34,22 +26,6 @@ RPM_TO_RAD_PER_S = 2.0 * math.pi / 60.0
 W_PER_KW = 1e3
 # Linux IFNAMSIZ is 16 bytes including the terminating NUL.
 MAX_NETDEV_NAME_CHARS = 15
-# At most this many problems are listed: the message must fit on one screen.
-MAX_PROBLEMS_SHOWN = 20
-# A bad value is shown up to this many characters (a whole table would fill the screen).
-MAX_VALUE_CHARS = 60
-# Largest configuration file read, bytes: the example with every option is about 8 kB and
-# a map of a thousand rows about 100 kB. Reading stops here, so a wrong path (/dev/zero,
-# a log, a disk image) cannot fill the memory.
-MAX_CONFIG_FILE_BYTES = 1024 * 1024
-# Deepest nesting of tables and arrays read, levels: the deepest field
-# (speed_torque_map.points[i].speed_rpm) is inside 4. Deeper data is never valid, and the
-# bound keeps validation and the error message away from the interpreter's recursion limit.
-MAX_NESTING_LEVELS = 8
-# TOML integers are 64-bit signed (TOML 1.0); tomllib reads any size, and a number of
-# thousands of digits cannot even be printed in the error message.
-TOML_INT_MIN = -(2**63)
-TOML_INT_MAX = 2**63 - 1
 # Largest torque (Nm) motor.peak_current_a may give with motor.torque_constant_nm_per_a,
 # eq. (13): ten times the largest road-vehicle traction motors (about 1,000 Nm). Above it
 # the constants are a unit mistake, and the product stays far from float overflow (1e308
@@ -75,15 +51,6 @@ FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegativeFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 
-
-class FieldCheckError(ValueError):
-    """A cross-field check failed at ``field`` (relative to the model) with ``value``."""
-
-    def __init__(self, field: str, value: object, reason: str) -> None:
-        self.field = field
-        self.value = value
-        self.reason = reason
-        super().__init__(f"{field} = {value!r}: {reason}")
 
 
 class _Frozen(BaseModel):
@@ -508,301 +475,3 @@ class GatewayConfig(_Frozen):
                         f"{ellipse.available_v:.0f} V of motor.voltage_utilisation x "
                         "dc_voltage_min_v")
         return self
-
-
-class ConfigError(Exception):
-    """A configuration file that cannot be used; the message is meant for the user."""
-
-    def __init__(self, path: Path, problems: list[str]) -> None:
-        self.path = path
-        # A newline or terminal escape from the file (a key, a parser message) would split
-        # a problem over lines or rewrite the screen: each problem is one printable line.
-        self.problems = [_printable(p) for p in problems]
-        super().__init__(self.render())
-
-    def render(self) -> str:
-        """One screen of text: the file and each problem on its own line."""
-        lines = [f"config error in {_printable(str(self.path))}:"]
-        lines.extend(f"  {p}" for p in self.problems[:MAX_PROBLEMS_SHOWN])
-        if len(self.problems) > MAX_PROBLEMS_SHOWN:
-            lines.append(f"  ... and {len(self.problems) - MAX_PROBLEMS_SHOWN} more")
-        return "\n".join(lines)
-
-
-# TOML's short escapes; every other unprintable character is written as \uXXXX.
-_SHORT_ESCAPES = {"\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
-
-
-def _escaped(char: str) -> str:
-    code = ord(char)
-    return _SHORT_ESCAPES.get(char) or (f"\\u{code:04X}" if code <= 0xFFFF
-                                        else f"\\U{code:08X}")
-
-
-def _printable(text: str) -> str:
-    """``text`` with every unprintable character (controls, line and bidi marks) escaped."""
-    if text.isprintable():
-        return text
-    return "".join(c if c.isprintable() else _escaped(c) for c in text)
-
-
-def _key(name: str) -> str:
-    """Write a key as TOML does: bare when it can be, else quoted with escapes; shortened."""
-    short = name if len(name) <= MAX_VALUE_CHARS else name[: MAX_VALUE_CHARS - 3]
-    if _BARE_KEY.fullmatch(short):
-        text = short
-    else:
-        text = '"' + "".join(
-            "\\" + c if c in '"\\' else c if c.isprintable() else _escaped(c)
-            for c in short) + '"'
-    return text if short is name else text + "..."
-
-
-def _field_path(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += f".{_key(part)}" if out else _key(part)
-    return out
-
-
-def _join(base: str, rel: str) -> str:
-    if not base:
-        return rel
-    return base + rel if rel.startswith("[") else f"{base}.{rel}"
-
-
-def _bounded_repr() -> reprlib.Repr:
-    # repr() of a whole table would build it all only to cut it; reprlib stops early, and
-    # its level bound also holds for data nested too deep to be valid.
-    shortened = reprlib.Repr()
-    shortened.maxlevel = 3
-    shortened.maxdict = shortened.maxlist = shortened.maxtuple = 4
-    shortened.maxstring = shortened.maxlong = shortened.maxother = MAX_VALUE_CHARS
-    return shortened
-
-
-_REPR = _bounded_repr()
-
-
-def _shown(value: object) -> str:
-    text = _REPR.repr(value)
-    return text if len(text) <= MAX_VALUE_CHARS else text[: MAX_VALUE_CHARS - 3] + "..."
-
-
-def _model_at(loc: tuple[int | str, ...]) -> type[BaseModel] | None:
-    """Find the model class that holds the fields at ``loc`` (for spelling suggestions)."""
-    model: type[BaseModel] = GatewayConfig
-    for part in loc:
-        if isinstance(part, int):
-            continue
-        field = model.model_fields.get(part)
-        if field is None:
-            return None
-        candidates = [field.annotation, *typing.get_args(field.annotation)]
-        nested = [c for c in candidates if isinstance(c, type) and issubclass(c, BaseModel)]
-        if not nested:
-            return None
-        model = nested[0]
-    return model
-
-
-def _unknown_field(loc: tuple[int | str, ...], value: object) -> str:
-    reason = "unknown field (not part of the configuration)"
-    model = _model_at(loc[:-1])
-    name = loc[-1]
-    if model is not None and isinstance(name, str):
-        close = difflib.get_close_matches(name, list(model.model_fields), n=1)
-        if close:
-            reason += f"; did you mean {close[0]!r}?"
-    return f"{_field_path(loc)} = {_shown(value)}: {reason}"
-
-
-_TOML_TYPE_NAMES = {
-    str: "a string", bool: "a boolean", int: "an integer", float: "a float",
-    dict: "a table", list: "an array",
-}
-
-
-def _toml_type(value: object) -> str:
-    return _TOML_TYPE_NAMES.get(type(value), f"a {type(value).__name__}")
-
-
-def _describe(errors: list[Any]) -> list[str]:
-    locs = [tuple(err["loc"]) for err in errors]
-    problems = []
-    for err, loc in zip(errors, locs, strict=True):
-        # A table with a bad row also reports "too short" once that row is dropped; the
-        # row's own error is the one that says what is wrong.
-        if err["type"] == "too_short" and any(
-                len(other) > len(loc) and other[: len(loc)] == loc for other in locs):
-            continue
-        path = _field_path(loc)
-        cause = err.get("ctx", {}).get("error")
-        if isinstance(cause, FieldCheckError):
-            where = _join(path, cause.field)
-            problems.append(f"{where} = {_shown(cause.value)}: {cause.reason}")
-        elif err["type"] == "extra_forbidden":
-            problems.append(_unknown_field(loc, err.get("input")))
-        elif err["type"] == "missing":
-            problems.append(f"{path}: required field is missing")
-        else:
-            reason = str(err["msg"]).removeprefix("Value error, ")
-            if err["type"] == "model_type":
-                reason = "should be a table"
-            elif err["type"] == "tuple_type":  # the map's rows: TOML has no tuples
-                reason = "should be an array of tables"
-            elif isinstance(err.get("input"), float) and math.isnan(err["input"]):
-                # NaN fails every bound; "should be less than 100" would mislead.
-                reason = "Input should be a finite number"
-            elif err["type"] == "too_short" and isinstance(err.get("input"), list):
-                ctx = err.get("ctx", {})
-                reason = (f"the table needs at least {ctx.get('min_length')} rows, "
-                          f"got {ctx.get('actual_length')}")
-            if str(err["type"]).endswith("_type"):
-                reason += f" (got {_toml_type(err.get('input'))})"
-            problems.append(f"{path or '(top level)'} = {_shown(err.get('input'))}: {reason}")
-    return problems
-
-
-def _structure_problem(data: dict[str, Any]) -> str | None:
-    """Find the first value nested too deep, or integer outside TOML's range (a problem line)."""
-    # Iterative on purpose: a recursive walk would hit the recursion limit it guards.
-    todo: list[tuple[tuple[int | str, ...], object]] = [((), data)]
-    while todo:
-        loc, value = todo.pop()
-        children: list[tuple[int | str, object]]
-        if isinstance(value, dict):
-            children = list(value.items())
-        elif isinstance(value, list):
-            children = list(enumerate(value))
-        else:
-            if (isinstance(value, int) and not isinstance(value, bool)
-                    and not TOML_INT_MIN <= value <= TOML_INT_MAX):
-                return (f"{_field_path(loc)} = (an integer of {value.bit_length()} bits): "
-                        "outside the 64-bit range of TOML integers")
-            continue
-        if len(loc) >= MAX_NESTING_LEVELS:
-            return (f"{_field_path(loc)} = {_shown(value)}: tables and arrays nested more "
-                    f"than {MAX_NESTING_LEVELS} levels deep (no field is deeper than 4)")
-        todo.extend(((*loc, key), child) for key, child in reversed(children))
-    return None
-
-
-def parse_config(data: dict[str, Any], path: Path) -> GatewayConfig:
-    """Validate already-parsed TOML data; raise :class:`ConfigError` naming each bad field."""
-    problem = _structure_problem(data)
-    if problem is not None:
-        raise ConfigError(path, [problem])
-    try:
-        return GatewayConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(path, _describe(exc.errors())) from None
-
-
-def _os_reason(exc: OSError | ValueError) -> str:
-    if isinstance(exc, ValueError):  # os.stat's answer to a NUL in the path
-        return "the path contains a NUL character"
-    if exc.errno == errno.ELOOP:
-        return "too many levels of symbolic links (a symlink loop?)"
-    return (exc.strerror or str(exc)).lower()
-
-
-def _not_regular(mode: int) -> str | None:
-    """Say what a non-regular file is, for the message; None for a regular file."""
-    if stat.S_ISREG(mode):
-        return None
-    kinds = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
-             (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
-             (stat.S_ISSOCK, "a socket"))
-    kind = next((name for test, name in kinds if test(mode)), "a special file")
-    return f"not a regular file but {kind}"
-
-
-def _too_big(size: str) -> str:
-    return (f"the file is {size} bytes, above the {MAX_CONFIG_FILE_BYTES} bytes a "
-            "configuration file may have (is this the right file?)")
-
-
-def _read_bounded(path: Path) -> bytes:
-    """Read the regular file at ``path``: at most MAX_CONFIG_FILE_BYTES bytes."""
-    try:
-        # Checked before opening: opening some devices acts (a tape rewinds, a watchdog arms).
-        kind = _not_regular(path.stat().st_mode)
-        if kind is not None:
-            raise ConfigError(path, [kind])
-        # Non-blocking: if a FIFO took the file's place since the check, open() returns at
-        # once instead of waiting for a writer, and fstat() below refuses it.
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY | os.O_CLOEXEC)
-    except FileNotFoundError:
-        raise ConfigError(path, ["file not found"]) from None
-    except (OSError, ValueError) as exc:
-        raise ConfigError(path, [f"cannot read file: {_os_reason(exc)}"]) from None
-    try:
-        st = os.fstat(fd)
-        kind = _not_regular(st.st_mode)
-        if kind is not None:
-            raise ConfigError(path, [kind])
-        if st.st_size > MAX_CONFIG_FILE_BYTES:
-            raise ConfigError(path, [_too_big(str(st.st_size))])
-        chunks: list[bytes] = []
-        total = 0
-        # The size may be wrong (a file growing, /proc): reading stops one byte past the bound.
-        while total <= MAX_CONFIG_FILE_BYTES:
-            chunk = os.read(fd, MAX_CONFIG_FILE_BYTES + 1 - total)
-            if not chunk:
-                break
-            chunks.append(chunk)
-            total += len(chunk)
-    except OSError as exc:
-        raise ConfigError(path, [f"cannot read file: {_os_reason(exc)}"]) from None
-    finally:
-        os.close(fd)
-    if total > MAX_CONFIG_FILE_BYTES:
-        raise ConfigError(path, [_too_big(f"more than {MAX_CONFIG_FILE_BYTES}")])
-    return b"".join(chunks)
-
-
-def _decode(raw: bytes, path: Path) -> str:
-    """Decode the file as UTF-8; a BOM or bytes that are not UTF-8 are refused with their place."""
-    if raw.startswith(b"\xef\xbb\xbf"):
-        raise ConfigError(path, [("the file starts with a byte order mark (BOM), which "
-                                  "TOML does not allow: save it as UTF-8 without BOM")])
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = raw.count(b"\n", 0, exc.start) + 1
-        column = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
-        hint = " (UTF-16?)" if raw[:2] in {b"\xff\xfe", b"\xfe\xff"} else ""
-        raise ConfigError(path, [(
-            f"not UTF-8 text{hint}: byte 0x{raw[exc.start]:02x} at line {line}, byte "
-            f"{column} (a TOML file is UTF-8)")]) from None
-
-
-def load_config(path: Path) -> GatewayConfig:
-    """Load and validate a TOML configuration file.
-
-    Raises :class:`ConfigError` for a missing or unreadable file, anything that is not a
-    regular file, a file above MAX_CONFIG_FILE_BYTES, text that is not UTF-8, a TOML
-    syntax error (with its line and column), data nested deeper than any field, and every
-    invalid field.
-    """
-    text = _decode(_read_bounded(path), path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, [f"TOML syntax error: {exc}"]) from None
-    except RecursionError:
-        # tomllib parses arrays and inline tables recursively.
-        raise ConfigError(path, [(
-            "cannot read the TOML: arrays or inline tables nested too deep (no field is "
-            f"deeper than 4 levels, more than {MAX_NESTING_LEVELS} are refused)")]) from None
-    except ValueError:
-        # int() refuses more than sys.get_int_max_str_digits() decimal digits.
-        raise ConfigError(path, [(
-            f"cannot read the TOML: a number of more than {sys.get_int_max_str_digits()} "
-            "digits (TOML integers are 64-bit)")]) from None
-    return parse_config(data, path)
