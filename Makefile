@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: all setup test check lint typecheck pytest fuzz bench soak demo clean
+.PHONY: all setup test test-rt check lint typecheck pytest fuzz bench soak demo clean
 
 all: test
 
@@ -27,7 +27,12 @@ typecheck: $(STAMP)
 check: lint typecheck
 
 pytest: $(STAMP)
-	$(BIN)/pytest $(PYTEST_ARGS)
+	$(BIN)/pytest -m "not rt" $(PYTEST_ARGS)
+
+# The real-time checks (marker rt): they depend on the machine running every process on
+# time, so run them on a quiet one. Timing targets are judged by make bench and make soak.
+test-rt: $(STAMP)
+	$(BIN)/pytest -m rt
 
 test: check pytest
 

@@ -29,17 +29,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks.bench_latency import percentile
 from benchmarks.result import BenchResult
 from lab import unit_scheduling
-from lab.service_procs import (
-    REPO,
-    Gateway,
-    cpu_seconds,
-    loopback_bus,
-    near_stall,
-)
+from lab.service_procs import REPO, cpu_seconds, gateway_on, loopback_bus, near_stall
 from lab.stall_probe import StallProbe
+from lab.stats import percentile
 from lab.unit_scheduling import realtime_priority
 
 FLOOD_RATE_DPS = 50_000.0
@@ -105,23 +99,22 @@ def measure(flood_s: float) -> dict[str, float]:
     bus = loopback_bus()
     bus_args = ["--channel", bus.channel, "--port", str(bus.port)]
     probe = StallProbe()
-    probe_priority = _probe_above_the_load(probe)
-    gw = Gateway(bus)
     try:
-        partners = _start("partner", bus_args, PARTNERS_ALONE_S + flood_s + AFTER_S + 5.0)
-        time.sleep(PARTNERS_ALONE_S)
-        cpu0 = cpu_seconds(gw.pid)
-        t0 = time.monotonic()
-        flood = _start("flood", bus_args, flood_s, ["--rate-dps", str(FLOOD_RATE_DPS)])
-        flooded = _result(flood)
-        t1 = time.monotonic()
-        cpu1 = cpu_seconds(gw.pid)
-        rt_priority = realtime_priority(gw.pid)
-        time.sleep(AFTER_S)
-        partners.terminate()
-        seen = _result(partners)
+        probe_priority = _probe_above_the_load(probe)
+        with gateway_on(bus) as gw:
+            partners = _start("partner", bus_args, PARTNERS_ALONE_S + flood_s + AFTER_S + 5.0)
+            time.sleep(PARTNERS_ALONE_S)
+            cpu0 = cpu_seconds(gw.pid)
+            t0 = time.monotonic()
+            flood = _start("flood", bus_args, flood_s, ["--rate-dps", str(FLOOD_RATE_DPS)])
+            flooded = _result(flood)
+            t1 = time.monotonic()
+            cpu1 = cpu_seconds(gw.pid)
+            rt_priority = realtime_priority(gw.pid)
+            time.sleep(AFTER_S)
+            partners.terminate()
+            seen = _result(partners)
     finally:
-        gw.stop()
         stalls = probe.stop()
     stamped = [(t, c) for t, c in zip(seen["command_times"], seen["command_counters"],
                                       strict=True) if t0 <= t <= t1]

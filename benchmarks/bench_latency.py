@@ -39,9 +39,9 @@ import time
 from benchmarks.result import BenchResult
 from lab.service_procs import (
     Bus,
-    Gateway,
     cpu_seconds,
     finish,
+    gateway_on,
     loopback_bus,
     near_stall,
     rss_mb,
@@ -51,6 +51,7 @@ from lab.service_procs import (
     vcan_buses,
 )
 from lab.stall_probe import StallProbe
+from lab.stats import percentile
 from lab.unit_scheduling import realtime_priority
 
 SAMPLES = 10_000
@@ -61,36 +62,27 @@ TARGETS = {"p50": 0.5, "p99": 2.0, "missed": 0.0, "cpu": 25.0, "rss": 80.0}
 PERIOD_S = 0.010  # the ASR step period (the peer's send cycle)
 
 
-def percentile(values: list[float], q: float) -> float:
-    """The q-quantile (0..1) by linear interpolation between closest ranks."""
-    ordered = sorted(values)
-    if not ordered:
-        msg = "no samples"
-        raise ValueError(msg)
-    pos = q * (len(ordered) - 1)
-    lo = int(pos)
-    hi = min(lo + 1, len(ordered) - 1)
-    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
-
-
 def measure(bus: Bus, samples: int) -> dict[str, float]:
     """Run the gateway, the load and the peer on ``bus``; the figures of one run."""
     budget_s = samples * SECONDS_PER_SAMPLE * 2 + 30
     probe = StallProbe()
-    gw = Gateway(bus)
-    load = start_load(bus, budget_s)
     try:
-        time.sleep(0.5)  # load running before the measurement starts
-        cpu0, t0 = cpu_seconds(gw.pid), time.monotonic()
-        peer = start_peer(bus, ["--samples", str(samples), "--timeout-s", str(budget_s)])
-        result = finish(peer, budget_s + 30)
-        cpu1, t1 = cpu_seconds(gw.pid), time.monotonic()
-        rss = rss_mb(gw.pid)
-        rt_priority = realtime_priority(gw.pid)
+        with gateway_on(bus) as gw:
+            load = start_load(bus, budget_s)
+            try:
+                time.sleep(0.5)  # load running before the measurement starts
+                cpu0, t0 = cpu_seconds(gw.pid), time.monotonic()
+                peer = start_peer(bus, ["--samples", str(samples), "--timeout-s",
+                                        str(budget_s)])
+                result = finish(peer, budget_s + 30)
+                cpu1, t1 = cpu_seconds(gw.pid), time.monotonic()
+                rss = rss_mb(gw.pid)
+                rt_priority = realtime_priority(gw.pid)
+            finally:
+                load.terminate()
+                load.communicate(timeout=10)
+            code = gw.stop()
     finally:
-        load.terminate()
-        load.communicate(timeout=10)
-        code = gw.stop()
         stalls = probe.stop()
     lat = result["latencies_ms"]
     # The same samples without those sent within a machine stall (or its margin): what the

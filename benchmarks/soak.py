@@ -18,12 +18,11 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from benchmarks.bench_latency import percentile
 from benchmarks.result import BenchResult
 from lab.service_procs import (
-    Gateway,
     cpu_seconds,
     finish,
+    gateway_on,
     loopback_bus,
     rss_mb,
     start_load,
@@ -31,9 +30,11 @@ from lab.service_procs import (
     unexplained,
 )
 from lab.stall_probe import StallProbe
+from lab.stats import percentile
 from lab.unit_scheduling import realtime_priority
 
 DEFAULT_DURATION_S = 600.0
+MIN_DURATION_S = 5.0  # below this the warm-up (a fifth of the run) leaves no drift to see
 RSS_SAMPLE_INTERVAL_S = 2.0
 MAX_WARMUP_S = 60.0  # warm-up is a fifth of the run, at most a minute
 RSS_DRIFT_TARGET_MB = 1.0
@@ -45,27 +46,29 @@ def soak(duration_s: float) -> tuple[list[BenchResult], dict[str, object]]:
     bus = loopback_bus()
     warmup_s = min(MAX_WARMUP_S, duration_s / 5.0)
     probe = StallProbe()
-    gw = Gateway(bus)
-    load = start_load(bus, duration_s + 30)
     rss: list[tuple[float, float]] = []
     try:
-        start = time.monotonic()
-        cpu0 = cpu_seconds(gw.pid)
-        peer = start_peer(bus, ["--duration-s", str(duration_s)])
-        # Not peer.poll(): the peer's result (every latency) is larger than a pipe buffer,
-        # so it only exits once finish() reads its output.
-        while time.monotonic() - start < duration_s:
-            rss.append((time.monotonic() - start, rss_mb(gw.pid)))
-            time.sleep(RSS_SAMPLE_INTERVAL_S)
-        result = finish(peer, 60)
-        elapsed = time.monotonic() - start
-        cpu_pct = 100.0 * (cpu_seconds(gw.pid) - cpu0) / elapsed
-        rss.append((elapsed, rss_mb(gw.pid)))
-        rt_priority = realtime_priority(gw.pid)
+        with gateway_on(bus) as gw:
+            load = start_load(bus, duration_s + 30)
+            try:
+                start = time.monotonic()
+                cpu0 = cpu_seconds(gw.pid)
+                peer = start_peer(bus, ["--duration-s", str(duration_s)])
+                # Not peer.poll(): the peer's result (every latency) is larger than a pipe
+                # buffer, so it only exits once finish() reads its output.
+                while time.monotonic() - start < duration_s:
+                    rss.append((time.monotonic() - start, rss_mb(gw.pid)))
+                    time.sleep(RSS_SAMPLE_INTERVAL_S)
+                result = finish(peer, 60)
+                elapsed = time.monotonic() - start
+                cpu_pct = 100.0 * (cpu_seconds(gw.pid) - cpu0) / elapsed
+                rss.append((elapsed, rss_mb(gw.pid)))
+                rt_priority = realtime_priority(gw.pid)
+            finally:
+                load.terminate()
+                load.communicate(timeout=10)
+            code = gw.stop()
     finally:
-        load.terminate()
-        load.communicate(timeout=10)
-        code = gw.stop()
         stalls = probe.stop()
     if code != 0:
         msg = f"gateway exited {code} after SIGTERM"
@@ -108,8 +111,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--duration-s", type=float, default=DEFAULT_DURATION_S)
     args = parser.parse_args(argv)
-    if args.duration_s < 5.0:
-        parser.error("--duration-s must be at least 5")
+    if args.duration_s < MIN_DURATION_S:
+        parser.error(f"--duration-s must be at least {MIN_DURATION_S:g}")
     results, raw = soak(args.duration_s)
     for r in results:
         status = "-" if r.target is None else ("PASS" if r.meets_target() else "MISS")

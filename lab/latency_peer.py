@@ -44,13 +44,12 @@ import json
 import math
 import sys
 import time
-from collections.abc import Collection
 from typing import Any
 
 import can
 
-from gateway.transport.bus import acceptance_filters
-from gateway.transport.udp_loopback import UdpLoopbackBus
+from gateway.config import CanConfig
+from gateway.transport.bus import open_bus
 from gateway.wire import e2e
 from gateway.wire.codec import Codec, Receiver
 from gateway.wire.decode_result import Decoded
@@ -67,6 +66,7 @@ from gateway.wire.frames import (
     VcuDemand,
 )
 from lab.cycle_slots import account, max_gap_s
+from lab.stats import percentile
 
 PERIOD_S = 0.010  # DBC cycle time of ASR, VCU_Demand and INV_Status
 # Before a send deadline, read at most this many queued frames: the gateway sends 3-5
@@ -80,19 +80,6 @@ MATCH_TOLERANCE_NM = 0.4  # below the 1.02 Nm between neighbouring targets at 26
 DRIVER_DEMAND_NM = 255.0
 MOTOR_SPEED_RPM = 1500.0
 SETTLE_TIMEOUT_S = 2.0  # the jump back up must settle within this (ramp at 400 Nm/s)
-
-
-def open_bus(interface: str, channel: str, port: int,
-             receive_ids: Collection[int] | None = None) -> can.BusABC:
-    """The peer's bus: udp_loopback group:port, or socketcan on ``channel``.
-
-    ``receive_ids`` (None: every frame) become exact-match acceptance filters.
-    """
-    filters = acceptance_filters(receive_ids)
-    if interface == "udp_loopback":
-        return UdpLoopbackBus(channel=channel, port=port, can_filters=filters)
-    return can.Bus(interface="socketcan", channel=channel, can_filters=filters,
-                   ignore_config=True)
 
 
 class Peer:
@@ -252,12 +239,9 @@ def drain(bus: can.BusABC, peer: Peer) -> None:
         peer.received(msg, time.monotonic())
 
 
-def _quantile(values: list[float], q: float) -> float | None:
-    """Nearest-rank q-quantile (0..1), None without values."""
-    if not values:
-        return None
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+def _percentile_or_none(values: list[float], q: float) -> float | None:
+    """:func:`~lab.stats.percentile` of ``values``; None without any (JSON null)."""
+    return percentile(values, q) if values else None
 
 
 def main() -> int:
@@ -275,7 +259,8 @@ def main() -> int:
     if args.samples <= 0 and args.duration_s <= 0:
         parser.error("give --samples or --duration-s")
 
-    bus = open_bus(args.interface, args.channel, args.port, receive_ids=GATEWAY_IDS)
+    bus = open_bus(CanConfig(interface=args.interface, channel=args.channel, port=args.port),
+                   receive_ids=GATEWAY_IDS)
     peer = Peer(bus, args.high_pct, args.low_pct)
     print(json.dumps({"ready": True}), flush=True)
     start = time.monotonic()
@@ -318,8 +303,8 @@ def main() -> int:
         "late_feedback_frames": cycles.late_frames,
         "max_feedback_gap_ms": max_gap_s(settled) * 1e3,
         "rx_invalid": peer.rx_invalid,
-        "receive_delay_p50_ms": _quantile(peer.receive_delays_ms, 0.50),
-        "receive_delay_p99_ms": _quantile(peer.receive_delays_ms, 0.99),
+        "receive_delay_p50_ms": _percentile_or_none(peer.receive_delays_ms, 0.50),
+        "receive_delay_p99_ms": _percentile_or_none(peer.receive_delays_ms, 0.99),
         "peer_skipped_cycles": skipped,
         "reference_nm": peer.reference_nm,
         "service_overruns": diag.cycle_overruns if diag is not None else None,

@@ -16,7 +16,8 @@ import time
 
 import can
 
-from lab.latency_peer import open_bus
+from gateway.config import CanConfig
+from gateway.transport.bus import open_bus
 
 FIRST_ID = 0x400  # above every id of dbc/asr_gateway.dbc except diagnostics (0x300)
 ID_COUNT = 0x80
@@ -43,7 +44,7 @@ def main() -> int:
         stop = True
 
     signal.signal(signal.SIGTERM, _stop)
-    bus = open_bus(args.interface, args.channel, args.port)
+    bus = open_bus(CanConfig(interface=args.interface, channel=args.channel, port=args.port))
     per_tick = args.rate_fps * TICK_S
     sent = 0
     owed = 0.0

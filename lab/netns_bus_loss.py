@@ -13,57 +13,46 @@ import argparse
 import json
 import subprocess
 import sys
-import threading
 import time
-from typing import Any
+from pathlib import Path
+
+from lab.service_procs import GatewayProcessError, ServiceProcess, start_gateway
+
+READY_TIMEOUT_S = 20.0
+DOWN_TIMEOUT_S = 3.0  # the first send on a downed lo fails within a cycle or two
+UP_TIMEOUT_S = 10.0  # after 1 s down the next backoff delay is at most 1.6 s
 
 
 def _ip(*args: str) -> None:
     subprocess.run(["ip", "link", "set", "lo", *args], check=True)
 
 
+def _seen(service: ServiceProcess, name: str, timeout_s: float, after: int) -> bool:
+    try:
+        service.wait_event(name, timeout_s, after=after)
+    except GatewayProcessError:
+        return False
+    return True
+
+
 def main() -> int:
     """Run the scenario; print the result."""
     parser = argparse.ArgumentParser()
-    parser.add_argument("--config", required=True)
+    parser.add_argument("--config", required=True, type=Path)
     parser.add_argument("--down-s", type=float, default=1.0)
     args = parser.parse_args()
     _ip("up")
-    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "run", "--config",
-                             args.config], stdout=subprocess.PIPE, text=True)
-    events: list[dict[str, Any]] = []
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            try:
-                events.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-
-    def wait(name: str, timeout_s: float, after: int = 0) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if any(e.get("event") == name for e in events[after:]):
-                return True
-            time.sleep(0.01)
-        return False
-
-    ok_ready = wait("gateway.ready", 20.0)
-    mark = len(events)
+    service = start_gateway(args.config, ready_timeout_s=None)
+    ok_ready = _seen(service, "gateway.ready", READY_TIMEOUT_S, 0)
+    mark = service.line_count()
     _ip("down")
-    ok_down = wait("bus.down", 3.0, mark)
+    ok_down = _seen(service, "bus.down", DOWN_TIMEOUT_S, mark)
     time.sleep(args.down_s)
     _ip("up")
-    ok_up = wait("bus.up", 10.0, mark)
-    proc.terminate()
-    code = proc.wait(timeout=10)
-    reader.join(timeout=5)
+    ok_up = _seen(service, "bus.up", UP_TIMEOUT_S, mark)
+    code = service.stop()
     print(json.dumps({"ready": ok_ready, "down": ok_down, "up": ok_up, "code": code,
-                      "events": events}))
+                      "events": service.lines, "log": service.log_text()}))
     return 0
 
 

@@ -1,34 +1,66 @@
-"""Processes of the service benchmarks: the gateway, the latency peer and the load peer.
+"""Processes around the service: the gateway itself, its config, the latency and load peers.
 
-Shared by ``bench_latency`` and ``soak``. Everything stays on loopback (udp_loopback)
-or on a local vcan interface.
+One way to start ``asr-gateway run`` (:func:`start_gateway`, a :class:`ServiceProcess`
+whose JSON log is read as it comes), one config writer (:func:`write_gateway_config`) and
+one source of per-run loopback groups (:func:`random_group`), for the benchmarks and the
+tests alike. Everything stays on loopback (udp_loopback) or on a local vcan interface.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gateway.config import load_config
 from lab import unit_scheduling
 
 REPO = Path(__file__).resolve().parents[1]
 CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
-PAGE_KB = os.sysconf("SC_PAGE_SIZE") // 1024
 LOAD_RATE_FPS = 2000.0  # background load of unrelated ids, frames per second
+# Interpreter start, imports, the DBC and the first bus open on a loaded 2-core machine.
 START_TIMEOUT_S = 20.0
+# SIGTERM runs the graceful stop (at most 2 s of ramp) before the exit.
+STOP_TIMEOUT_S = 10.0
+# The reader threads end once the process has closed its pipes; bounded for a stuck child.
+READER_JOIN_TIMEOUT_S = 5.0
+LOG_TAIL_LINES = 80  # of the service's output in an error message
+WAIT_POLL_S = 0.01
+# Administratively scoped groups (239.0.0.0/8, RFC 2365): a random one per run, so that
+# runs at the same time never hear each other. 0 and 255 stay out of every octet.
+_OCTET = (1, 255)
+# High ports, clear of the well-known and most registered services; with a random group
+# as well, two runs meet only if both numbers clash.
+_PORTS = (20000, 60000)
+# What the benchmarks measure: the fixed 260 Nm reference of the product's default motor.
+BENCH_SETTINGS = '[adaptation]\nreference = "fixed"\nfixed_reference_torque_nm = 260.0\n'
+
+
+def random_group() -> str:
+    """A random administratively scoped IPv4 multicast group (239.x.y.z) for one run."""
+    rng = random.SystemRandom()
+    return "239." + ".".join(str(rng.randrange(*_OCTET)) for _ in range(3))
+
+
+def random_port() -> int:
+    """A random UDP port for one run's loopback bus."""
+    return random.SystemRandom().randrange(*_PORTS)
 
 
 @dataclass(frozen=True)
 class Bus:
-    """Where the benchmark runs: udp_loopback group:port or socketcan on a vcan."""
+    """Where the gateway runs: udp_loopback group:port, or socketcan on ``channel``."""
 
     interface: str
     channel: str
@@ -36,23 +68,214 @@ class Bus:
 
     @property
     def label(self) -> str:
+        """A short name for figures: ``loopback`` or the interface's name."""
         return "loopback" if self.interface == "udp_loopback" else self.channel
 
     def args(self) -> list[str]:
+        """The ``--interface/--channel/--port`` arguments of the peers."""
         return ["--interface", self.interface, "--channel", self.channel, "--port",
                 str(self.port)]
 
 
 def loopback_bus() -> Bus:
     """A udp_loopback bus on a group and port nobody else uses."""
-    rng = random.SystemRandom()
-    group = f"239.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}"
-    return Bus("udp_loopback", group, rng.randrange(20000, 60000))
+    return Bus("udp_loopback", random_group(), random_port())
 
 
 def vcan_buses() -> list[Bus]:
     """vcan0 where the kernel has it (no vcan on machines without CAN support)."""
     return [Bus("socketcan", "vcan0")] if Path("/sys/class/net/vcan0").exists() else []
+
+
+def write_gateway_config(path: Path, bus: Bus, *, level: str = "info", extra: str = "") -> Path:
+    """Write a gateway config for ``bus`` with JSON logs at ``level``; ``extra`` is more TOML.
+
+    The file is loaded back before it is returned, so a writer that drifted from the
+    config schema fails here, naming the field, not later in the started service.
+    """
+    path.write_text(
+        f"[can]\ninterface = {json.dumps(bus.interface)}\nchannel = {json.dumps(bus.channel)}\n"
+        f"port = {bus.port}\n\n[logging]\nlevel = {json.dumps(level)}\nformat = \"json\"\n\n"
+        + extra,
+        encoding="utf-8",
+    )
+    load_config(path)
+    return path
+
+
+class GatewayProcessError(RuntimeError):
+    """The gateway process did not do what was awaited; the message carries its log."""
+
+
+class ServiceProcess:
+    """``python -m gateway.cli run --config FILE`` in its own process, its log lines collected.
+
+    The environment is this process's without the systemd variables (``NOTIFY_SOCKET``,
+    ``WATCHDOG_USEC``), plus ``env``; ``argv_prefix`` runs the command under another one
+    (``unshare``, ``nice``). The process gets its unit's scheduling, as systemd would
+    give it, where that is permitted (``scheduling`` says what it got).
+    """
+
+    def __init__(self, config: Path, *, env: Mapping[str, str] | None = None,
+                 argv_prefix: list[str] | None = None) -> None:
+        full_env = dict(os.environ)
+        full_env.pop("NOTIFY_SOCKET", None)
+        full_env.pop("WATCHDOG_USEC", None)
+        full_env.update(env or {})
+        cmd = [*(argv_prefix or []), sys.executable, "-m", "gateway.cli", "run",
+               "--config", str(config)]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env=full_env, cwd=REPO)
+        try:
+            self.scheduling = unit_scheduling.apply(self.proc.pid,
+                                                    unit_scheduling.unit_scheduling())
+        except (FileNotFoundError, ProcessLookupError):
+            self.scheduling = "exited before its scheduling was set"
+        self.lines: list[dict[str, Any]] = []
+        self.raw_stdout: list[str] = []
+        self.stderr = ""
+        self._lock = threading.Lock()
+        self._err: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        self._err_reader = threading.Thread(target=self._read_err, daemon=True)
+        self._err_reader.start()
+
+    @property
+    def pid(self) -> int:
+        """The service's process id."""
+        return self.proc.pid
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            with self._lock:
+                self.raw_stdout.append(line)
+                try:
+                    obj = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                if isinstance(obj, dict):
+                    self.lines.append(obj)
+
+    def _read_err(self) -> None:
+        assert self.proc.stderr is not None
+        self._err.extend(self.proc.stderr)
+
+    def line_count(self) -> int:
+        """How many JSON log lines have been read so far (a mark for :meth:`wait_event`)."""
+        with self._lock:
+            return len(self.lines)
+
+    def events(self, name: str) -> list[dict[str, Any]]:
+        """Logged events named ``name`` so far."""
+        with self._lock:
+            return [e for e in self.lines if e.get("event") == name]
+
+    def fault_raised(self, fault: str) -> bool:
+        """Tell whether the log's last transition of ``fault`` is fault.raised."""
+        last = ""
+        with self._lock:
+            for e in self.lines:
+                if e.get("event") in ("fault.raised", "fault.cleared") and e.get("fault") == fault:
+                    last = str(e["event"])
+        return last == "fault.raised"
+
+    def wait_fault(self, fault: str, *, raised: bool, timeout_s: float) -> None:
+        """Wait until the log shows ``fault`` raised (or cleared) (s)."""
+        deadline = time.monotonic() + timeout_s
+        while self.fault_raised(fault) != raised:
+            if time.monotonic() > deadline or self._exited():
+                what = "fault.raised" if raised else "fault.cleared"
+                msg = f"no {what} {fault} within {timeout_s} s; log:\n{self.log_text()}"
+                raise GatewayProcessError(msg)
+            time.sleep(WAIT_POLL_S)
+
+    def wait_event(self, name: str, timeout_s: float = 10.0, *, after: int = 0,
+                   **match: Any) -> dict[str, Any]:
+        """Wait (s) for an event ``name`` whose fields include ``match``; return it.
+
+        Only log lines from index ``after`` on count (see :meth:`line_count`).
+        """
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                found = next((e for e in self.lines[after:] if e.get("event") == name
+                              and all(e.get(k) == v for k, v in match.items())), None)
+            if found is not None:
+                return found
+            if self._exited():
+                break
+            time.sleep(WAIT_POLL_S)
+        msg = f"no {name} {match} within {timeout_s} s; log:\n{self.log_text()}"
+        raise GatewayProcessError(msg)
+
+    def _exited(self) -> bool:
+        """Tell whether the process has exited; if so, its output has been read to the end."""
+        if self.proc.poll() is None:
+            return False
+        self.wait()
+        return True
+
+    def log_text(self) -> str:
+        """The last lines of the service's output and what it wrote to stderr."""
+        with self._lock:
+            return "".join(self.raw_stdout[-LOG_TAIL_LINES:]) + self.stderr + "".join(self._err)
+
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = STOP_TIMEOUT_S) -> int:
+        """Send ``sig`` and wait (s) for the exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        return self.wait(timeout_s)
+
+    def wait(self, timeout_s: float = STOP_TIMEOUT_S) -> int:
+        """Wait (s) for the process to exit by itself (killed after ``timeout_s``)."""
+        try:
+            self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self._reader.join(timeout=READER_JOIN_TIMEOUT_S)
+        self._err_reader.join(timeout=READER_JOIN_TIMEOUT_S)
+        self.stderr += "".join(self._err)  # a second wait() adds nothing
+        self._err.clear()
+        for pipe in (self.proc.stdout, self.proc.stderr):
+            if pipe is not None:
+                pipe.close()
+        return self.proc.returncode
+
+
+def start_gateway(config_path: Path, *, env: Mapping[str, str] | None = None,
+                  argv_prefix: list[str] | None = None,
+                  ready_timeout_s: float | None = START_TIMEOUT_S) -> ServiceProcess:
+    """Start ``asr-gateway run --config config_path``; wait (s) until it logs gateway.ready.
+
+    ``ready_timeout_s=None`` returns at once (a start that is meant to fail).
+
+    :raises GatewayProcessError: when it exits or is not ready in time (it is stopped)
+    """
+    service = ServiceProcess(config_path, env=env, argv_prefix=argv_prefix)
+    if ready_timeout_s is not None:
+        try:
+            service.wait_event("gateway.ready", ready_timeout_s)
+        except GatewayProcessError:
+            service.stop()
+            raise
+    return service
+
+
+@contextlib.contextmanager
+def gateway_on(bus: Bus, *, level: str = "info",
+               extra: str = BENCH_SETTINGS) -> Iterator[ServiceProcess]:
+    """The gateway on ``bus`` with a config in a temporary directory; stopped on exit."""
+    with tempfile.TemporaryDirectory(prefix="asr-gateway-") as tmp:
+        config = write_gateway_config(Path(tmp) / "gateway.toml", bus, level=level,
+                                      extra=extra)
+        service = start_gateway(config)
+        try:
+            yield service
+        finally:
+            service.stop()
 
 
 def cpu_seconds(pid: int) -> float:
@@ -70,50 +293,6 @@ def rss_mb(pid: int) -> float:
             return int(line.split()[1]) / 1024.0
     msg = f"no VmRSS in /proc/{pid}/status"
     raise RuntimeError(msg)
-
-
-class Gateway:
-    """``asr-gateway run`` on ``bus`` in its own process (info logs to a temp file)."""
-
-    def __init__(self, bus: Bus) -> None:
-        self._dir = tempfile.TemporaryDirectory(prefix="asr-gateway-bench-")
-        cfg = Path(self._dir.name) / "gateway.toml"
-        cfg.write_text(
-            f'[can]\ninterface = "{bus.interface}"\nchannel = "{bus.channel}"\n'
-            f'port = {bus.port}\n\n[adaptation]\nreference = "fixed"\n'
-            'fixed_reference_torque_nm = 260.0\n\n[logging]\nlevel = "info"\nformat = "json"\n',
-            encoding="utf-8")
-        self.log_path = Path(self._dir.name) / "gateway.log"
-        self._log = self.log_path.open("w", encoding="utf-8")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "gateway.cli", "run", "--config", str(cfg)],
-            stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO)
-        # As the unit runs it: systemd would set this before the first instruction.
-        self.scheduling = unit_scheduling.apply(self.proc.pid, unit_scheduling.unit_scheduling())
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while '"gateway.ready"' not in self.log_path.read_text(encoding="utf-8"):
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                log = self.log_path.read_text(encoding="utf-8")  # stop() deletes it
-                self.stop()
-                msg = f"gateway did not become ready:\n{log}"
-                raise RuntimeError(msg)
-            time.sleep(0.05)
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
-        self._dir.cleanup()
-        return self.proc.returncode
 
 
 def start_load(bus: Bus, duration_s: float) -> subprocess.Popen[str]:
@@ -134,22 +313,22 @@ def start_peer(bus: Bus, extra: list[str]) -> subprocess.Popen[str]:
 
 
 def finish(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]:
-    """Wait for a peer and parse the JSON object on its last stdout line."""
+    """Wait (s) for a peer and parse the JSON object on its last stdout line."""
     out, _ = proc.communicate(timeout=timeout_s)
     lines = [ln for ln in out.splitlines() if ln.strip()]
     result: dict[str, Any] = json.loads(lines[-1])
     return result
 
 
-# A missed slot within this of a machine stall is the machine's, not the gateway's.
+# A missed slot within this of a machine stall is the machine's, not the gateway's (s).
 STALL_MARGIN_S = 0.015
 
 
 def near_stall(t: float, stalls: list[tuple[float, float]]) -> bool:
-    """Tell whether monotonic time ``t`` lies within a machine stall (with the margin)."""
+    """Tell whether monotonic time ``t`` (s) lies within a machine stall (with the margin)."""
     return any(s - STALL_MARGIN_S <= t <= e + STALL_MARGIN_S for s, e in stalls)
 
 
 def unexplained(slot_times: list[float], stalls: list[tuple[float, float]]) -> int:
-    """Missed cycles that no machine stall explains."""
+    """Missed cycles that no machine stall explains (benchmark figures, never a test)."""
     return sum(1 for t in slot_times if not near_stall(t, stalls))

@@ -3,8 +3,9 @@
 ``python -m lab.stall_probe`` sleeps 1 ms in a loop and, on SIGTERM,
 prints the JSON list of [start, end] monotonic intervals where a 1 ms sleep took more
 than ``STALL_THRESHOLD_S``. On a virtual machine the host can deschedule the guest for
-100 ms and more; the cycle-time checks excuse a gap only where this independent process
-was stalled too.
+100 ms and more; the benchmarks (``make bench``, ``make soak``) report how much of a run
+the machine was stalled, and their figures outside those stalls beside the figures of
+the whole run. It is a measuring tool: no pass/fail test excuses itself by it.
 
 The host stalls each virtual CPU on its own: mostly together, but one may come back tens
 of ms after the other. A process on the CPU that stayed stalled longer sees more of the

@@ -5,6 +5,10 @@ It sends ASR, VCU_Demand, INV_Status and INV_Electrical every 10 ms on absolute 
 codec's Receiver, so E2E validity is part of what is recorded) and can inject each fault
 of the core's fault table: lost frames, CRC errors, counter errors, bad DLC, SNA values.
 The inverter echoes the commanded torque as its actual torque, as a healthy one would.
+
+The frames of one cycle (:func:`partner_frames`) and their encoding with the injections
+(:class:`PartnerEncoder`) are plain functions of the controls, so a test on virtual time
+plays the same partners without the threads.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from typing import Any
 import can
 
 from gateway.wire import e2e
-from gateway.wire.codec import Codec, Receiver, Transmitter
+from gateway.wire.codec import Codec, Receiver
 from gateway.wire.dbc import load_database
 from gateway.wire.decode_result import Decoded, DecodeError, DecodeResult
 from gateway.wire.frames import (
@@ -39,7 +43,9 @@ from gateway.wire.frames import (
 )
 
 PERIOD_S = 0.010  # the DBC cycle time of every frame the peer sends
-STALL_S = 0.008  # a send this late means the peer's process was not running
+TORQUE_CONSTANT_NM_PER_A = 0.65  # K_t of the default motor: the reported q-current
+INVERTER_FAULT_CODE = 7  # any non-zero code: the gateway only tells fault from no fault
+BAD_COUNTER_STEP = 5  # an alive counter that jumps: beyond any tolerated frame loss
 
 
 class Inject(Enum):
@@ -79,6 +85,68 @@ class Seen:
     result: DecodeResult
 
 
+def partner_frames(c: PeerControls, last_command: InverterCommand | None) -> list[Frame]:
+    """One cycle of ASR, VCU_Demand, INV_Status and INV_Electrical as ``c`` says.
+
+    The inverter reports the torque of ``last_command`` (0 Nm when disabled or none yet)
+    plus ``c.actual_offset_nm`` as its actual torque.
+    """
+    actual = (last_command.torque_command_nm
+              if last_command is not None and last_command.enable else 0.0)
+    actual += c.actual_offset_nm
+    return [
+        c.asr,
+        c.vcu,
+        InverterStatus(state=c.inverter_state, motor_speed_rpm=c.motor_speed_rpm,
+                       actual_torque_nm=actual, iq_actual_a=actual / TORQUE_CONSTANT_NM_PER_A,
+                       fault_code=INVERTER_FAULT_CODE if c.inverter_state is InverterState.FAULT
+                       else 0),
+        InverterElectrical(dc_voltage_v=c.dc_voltage_v, dc_current_a=20.0,
+                           motor_temperature_c=60.0, inverter_temperature_c=50.0,
+                           torque_available_pct=100.0),
+    ]
+
+
+class PartnerEncoder:
+    """Encodes the partners' frames with their alive counters, spoiled as ``c.inject`` says."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self._db = load_database()
+        self._counters: dict[str, int] = {}
+
+    def encode(self, frame: Frame, c: PeerControls) -> can.Message | None:
+        """The message to send for ``frame``, or None when the injection drops it."""
+        name = self.codec.message_name(type(frame))
+        inject = c.inject.get(name, Inject.NONE)
+        if inject is Inject.DROP:
+            return None
+        counter = self._counters.get(name, 0)
+        step = BAD_COUNTER_STEP if inject is Inject.BAD_COUNTER else 1
+        self._counters[name] = (counter + step) % e2e.COUNTER_MODULO
+        msg = self.codec.encode(frame, counter)
+        if inject is Inject.BAD_CRC:
+            data = bytearray(msg.data)
+            data[e2e.CRC_BYTE] ^= 0xFF
+            msg.data = data
+        elif inject is Inject.BAD_DLC:
+            msg.data = msg.data[:-1]
+            msg.dlc = len(msg.data)
+        elif inject is Inject.SNA:
+            msg.data = bytearray(self._with_sna(name, bytes(msg.data), c.sna_signal[name]))
+        return msg
+
+    def _with_sna(self, name: str, payload: bytes, signal: str) -> bytes:
+        """Re-encode ``payload`` with ``signal`` at its SNA raw value, CRC recomputed."""
+        message = self._db.get_message_by_name(name)
+        raw = message.decode(payload, decode_choices=False, scaling=False)
+        sig = message.get_signal_by_name(signal)
+        raw[signal] = next(v for v, text in sig.choices.items() if str(text) == "SNA")
+        data = message.encode(raw, scaling=False, strict=False)
+        ids = e2e.parse_data_ids(str(message.dbc.attributes["E2EDataIDs"].value), name)
+        return e2e.protect(data, ids)
+
+
 class VehiclePeer:
     """ESP + VCU + inverter on ``bus``; ``start()`` runs a sender and a receiver thread."""
 
@@ -86,10 +154,8 @@ class VehiclePeer:
         self.bus = bus
         self.controls = controls or PeerControls()
         self.codec = Codec()
-        self._tx = Transmitter(self.codec)
         self._rx = Receiver(self.codec)
-        self._db = load_database()
-        self._counters: dict[str, int] = {}
+        self._encoder = PartnerEncoder(self.codec)
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._seen: list[Seen] = []
@@ -100,10 +166,6 @@ class VehiclePeer:
             threading.Thread(target=self._recv_loop, name="peer-recv", daemon=True),
         ]
         self.sent = 0
-        # Intervals in which the peer's own sender overslept: the peer (not the gateway)
-        # was not running, so a gap in what it received then is not the gateway's.
-        self.stalls: list[tuple[float, float]] = []
-        self.asr_sent: list[tuple[float, AsrRequest]] = []  # (monotonic s, request) sent
 
     def start(self) -> VehiclePeer:
         """Start sending and receiving."""
@@ -179,8 +241,6 @@ class VehiclePeer:
             if delay > 0:
                 time.sleep(delay)
             woke = time.monotonic()
-            if woke - due > STALL_S:
-                self.stalls.append((due, woke))
             # After a stall, send once and resume on the grid, as an ECU's task scheduler
             # does: a burst of the cycles it slept through would carry a stale actual
             # torque (the receive thread has not yet read the newer commands) and load the
@@ -189,57 +249,18 @@ class VehiclePeer:
             with self._lock:
                 c = self.controls
                 cmd = self._last_command
-            actual = cmd.torque_command_nm if cmd is not None and cmd.enable else 0.0
-            actual += c.actual_offset_nm
-            frames: list[Frame] = [
-                c.asr,
-                c.vcu,
-                InverterStatus(state=c.inverter_state, motor_speed_rpm=c.motor_speed_rpm,
-                               actual_torque_nm=actual, iq_actual_a=actual / 0.65,
-                               fault_code=0 if c.inverter_state != InverterState.FAULT else 7),
-                InverterElectrical(dc_voltage_v=c.dc_voltage_v, dc_current_a=20.0,
-                                   motor_temperature_c=60.0, inverter_temperature_c=50.0,
-                                   torque_available_pct=100.0),
-            ]
-            for frame in frames:
+            for frame in partner_frames(c, cmd):
                 self._send_one(frame, c)
 
     def _send_one(self, frame: Frame, c: PeerControls) -> None:
-        name = self.codec.message_name(type(frame))
-        inject = c.inject.get(name, Inject.NONE)
-        if inject is Inject.DROP:
+        msg = self._encoder.encode(frame, c)
+        if msg is None:
             return
-        counter = self._counters.get(name, 0)
-        step = 5 if inject is Inject.BAD_COUNTER else 1
-        self._counters[name] = (counter + step) % e2e.COUNTER_MODULO
-        msg = self.codec.encode(frame, counter)
-        if inject is Inject.BAD_CRC:
-            data = bytearray(msg.data)
-            data[e2e.CRC_BYTE] ^= 0xFF
-            msg.data = data
-        elif inject is Inject.BAD_DLC:
-            msg.data = msg.data[:-1]
-            msg.dlc = len(msg.data)
-        elif inject is Inject.SNA:
-            msg.data = bytearray(self._with_sna(name, bytes(msg.data), c.sna_signal[name]))
         try:
-            t_s = time.monotonic()
             self.bus.send(msg)
             self.sent += 1
-            if isinstance(frame, AsrRequest):
-                self.asr_sent.append((t_s, frame))
         except can.CanError:
             pass
-
-    def _with_sna(self, name: str, payload: bytes, signal: str) -> bytes:
-        """Re-encode ``payload`` with ``signal`` at its SNA raw value, CRC recomputed."""
-        message = self._db.get_message_by_name(name)
-        raw = message.decode(payload, decode_choices=False, scaling=False)
-        sig = message.get_signal_by_name(signal)
-        raw[signal] = next(v for v, text in sig.choices.items() if str(text) == "SNA")
-        data = message.encode(raw, scaling=False, strict=False)
-        ids = e2e.parse_data_ids(str(message.dbc.attributes["E2EDataIDs"].value), name)
-        return e2e.protect(data, ids)
 
 
 _GATEWAY_IDS = frozenset(

@@ -1,19 +1,24 @@
-"""The asyncio CAN bridge: one TaskGroup of named tasks around the pure gateway core.
+"""The asyncio CAN bridge: one TaskGroup of named tasks around the pure gateway node.
+
+Every frame rule (acceptance, receive checks, the event path and its rate limit, the
+cyclic frames, the diagnostics grid, the graceful stop's ramp) is the
+:class:`~gateway.node.GatewayNode`'s. The bridge keeps the I/O and the timing: it
+stamps what arrives, schedules the cycle, bounds the time each wake-up works, supervises
+the bus, talks to systemd and logs what the node reports.
 
 Tasks:
 
 * ``bus``: :class:`BusSupervisor` keeps the bus open and re-opens it with backoff.
-* ``rx``: every received frame is checked (E2E, DLC, SNA, range) and handed to the core.
-  When the core's inverter command changes, it is sent immediately: a new fast-path ASR
-  request reaches the inverter in the same cycle, not at the next tick.
+* ``rx``: every received frame goes to :meth:`GatewayNode.on_message` at its receive
+  time; what the node returns (a changed inverter command) is sent at once: a new
+  fast-path ASR request reaches the inverter in the same cycle, not at the next tick.
 * ``cyclic``: on absolute 10 ms deadlines: the frames received before the deadline, then
-  ``core.tick``, then GW_InverterCommand, GW_TorqueFeedback and GW_TorqueLimits;
-  GW_Diagnostics at its own 100 ms; the watchdog ping. Because the ping comes from this
-  loop, a stalled loop stops the pings and systemd restarts the service.
+  :meth:`GatewayNode.cycle` and its frames; the watchdog ping. Because the ping comes
+  from this loop, a stalled loop stops the pings and systemd restarts the service.
 
 The cycle has priority over what arrives. The reader callback reads for at most 1 ms per
 wake-up; received frames wait in a bounded queue; the ``rx`` task works through it for at
-most 1 ms and then yields, at once when the cycle's deadline has come; before each tick
+most 1 ms and then yields, at once when the cycle's deadline has come; before each cycle
 the cyclic task applies the frames queued until then for at most 1 ms. A flood therefore
 delays a cycle by a few milliseconds at most, never by the flood's length, and what does
 not fit is dropped (oldest first, counted).
@@ -25,16 +30,8 @@ time on every bus the service opens. The bridge runs on the monotonic clock, so 
 the stamp by the frame's age: ``received = monotonic_now - (wall_now - stamp)``, with both
 "now"s read together when the frame is queued. An age outside (0, 0.5 s] is not trusted
 (a wall-clock step between the stamp and the read, or a bus without stamps): such a frame
-is timed when it is queued. The core's time never runs backwards: a frame received before
-the last tick (it waited behind it) is given the tick's time, the newest time the core has
-seen; it is never judged later than that, and it is not a clock fault.
-
-Command rate: the inverter command goes out every cycle (its DBC cycle time) plus at most
-once per nominal period of each event-path sender (ASR, VCU_Demand, INV_Status: 10 ms)
-when a received frame changed it. A sender that floods (a replay, a babbling node) gets
-no more event sends than its DBC rate; the newest command still goes out in the next
-cycle. The alive counter advances per frame sent, so the inverter's E2E check passes
-whatever the mix; the inverter's timeout only needs the cyclic frames.
+is timed when it is queued. The node never lets the core's time run backwards (a frame
+that waited behind a cycle is judged at the cycle's time), and that is not a clock fault.
 """
 
 from __future__ import annotations
@@ -48,8 +45,9 @@ from collections.abc import Callable
 
 import can
 
-from gateway.core import CoreOutput, GatewayCore
+from gateway.core import CoreOutput
 from gateway.core.events import CoreEvent
+from gateway.node import GatewayNode, NodeStep, ShellStatus
 from gateway.service import events as ev
 from gateway.service.bus_supervisor import (
     BusDown,
@@ -59,47 +57,29 @@ from gateway.service.bus_supervisor import (
     BusSupervisor,
     BusUp,
 )
-from gateway.service.cyclic import CycleStats, CyclicSchedule, Pacer, TokenBucket
+from gateway.service.cyclic import CyclicSchedule, Pacer
 from gateway.service.events import EventLog, TransitionFolder
 from gateway.service.sd_notify import NotifyError, SystemdNotifier
-from gateway.wire.codec import Codec, EncodeError, Receiver, Transmitter
-from gateway.wire.decode_result import DecodeError
-from gateway.wire.frames import (
-    AsrRequest,
-    Frame,
-    GatewayDiagnostics,
-    InverterCommand,
-    InverterStatus,
-    VcuDemand,
-)
 
-# The graceful stop ramps the torque through the core for at most this long; the unit's
-# TimeoutStopSec (5 s) leaves room for the final frames and the exit.
-STOP_RAMP_MAX_S = 2.0
 # READY=1 waits for a working bus, but not forever: after this the service reports ready
 # (with the bus fault in STATUS) so systemd does not kill a service that is doing its job,
 # which is retrying the bus. Below the unit's TimeoutStartSec (15 s).
 READY_GRACE_S = 5.0
-# Saturation limits of GW_Diagnostics (the DBC's valid ranges; the next raw value is SNA).
-DIAG_CYCLE_TIME_MAX_MS = 25.0
-DIAG_COUNTER_MAX = 65534
-# Received frames wait here between the reader callback and the core. 256 frames are
+# Received frames wait here between the reader callback and the node. 256 frames are
 # 0.64 s of the four received messages at their DBC rates (400 frames/s): far more than a
 # stall leaves behind, and under a flood the frames beyond it are the stale ones.
 RX_QUEUE_MAX_FRAMES = 256
 # The rx task works through the queue for at most this long before it yields to the
 # loop (the cycle's timer, the socket reader), and stops at once when the cycle is due;
 # the cyclic task applies the frames received before its deadline for at most this long
-# before its tick: after a stall the backlog of the four senders (about 30 frames) fits,
-# so the tick judges them at their receive times. 1 ms of a 10 ms cycle each.
+# before its cycle: after a stall the backlog of the four senders (about 30 frames) fits,
+# so the cycle judges them at their receive times. 1 ms of a 10 ms cycle each.
 RX_BUDGET_S = 0.001
 PRE_TICK_RX_BUDGET_S = 0.001
 # A receive stamp older than this is not believed (a wall-clock step while the frame was
 # queued): the frame is timed when it is queued. Longer than any queueing the bounded
 # queue allows at the DBC rates, far shorter than a clock step worth correcting.
 MAX_RECEIVE_AGE_S = 0.5
-# Received messages whose frames run the core's event path, and so may send a command.
-EVENT_PATH_FRAMES = (AsrRequest, VcuDemand, InverterStatus)
 
 
 def receive_time_s(stamp: float, now_s: float, wall_now_s: float) -> float:
@@ -114,9 +94,9 @@ def receive_time_s(stamp: float, now_s: float, wall_now_s: float) -> float:
     return now_s - age_s if 0.0 < age_s <= MAX_RECEIVE_AGE_S else now_s
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True, slots=True)
 class BridgeCounters:
-    """What the bridge counted since start (for diagnostics, status and tests)."""
+    """What the bridge counted since start: the node's counts and the receive queue's."""
 
     rx_frames: int = 0
     rx_errors: int = 0
@@ -128,65 +108,46 @@ class BridgeCounters:
 
 
 class Bridge:
-    """Runs the gateway on one bus until :meth:`request_stop`, then stops gracefully.
+    """Runs ``node`` on one bus until :meth:`request_stop`, then stops gracefully.
 
     ``open_bus`` opens a new bus (raising when the interface is missing); ``describe``
     turns a core event into (level, event name, fields) for the log. Times come from
-    ``clock`` (monotonic s): the same clock is passed to the core. ``wall_clock`` (s) is
-    the clock of the frames' receive stamps (see the module notes).
+    ``clock`` (monotonic s): the node gets them. ``wall_clock`` (s) is the clock of the
+    frames' receive stamps (see the module notes).
     """
 
     def __init__(
         self,
-        core: GatewayCore,
+        node: GatewayNode,
         open_bus: Callable[[], can.BusABC],
         log: EventLog,
         describe: Callable[[object], tuple[str, str, dict[str, object]]],
         *,
-        codec: Codec | None = None,
         notifier: SystemdNotifier | None = None,
         watchdog_interval_s: float | None = None,
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
-        stop_ramp_max_s: float = STOP_RAMP_MAX_S,
         ready_grace_s: float = READY_GRACE_S,
     ) -> None:
-        self._core = core
-        self._codec = codec or Codec()
-        self._tx = Transmitter(self._codec)
-        self._rx = Receiver(self._codec)
+        self.node = node
         self._log = log
         self._describe = describe
         self._notifier = notifier or SystemdNotifier({})
         self._clock = clock
         self._wall_clock = wall_clock
-        self._stop_ramp_max_s = stop_ramp_max_s
         self._ready_grace_s = ready_grace_s
-        self._period_s = _cycle_s(self._codec, InverterCommand)
-        self._diag_every = max(1, round(_cycle_s(self._codec, GatewayDiagnostics) / self._period_s))
-        self._next_diag_index = 0  # diagnostics are due at the first cycle at or after this
         self._watchdog_interval_s = watchdog_interval_s
         self._rxq: collections.deque[tuple[can.Message, float]] = collections.deque(
             maxlen=RX_QUEUE_MAX_FRAMES)
         self._rx_wake: asyncio.Event | None = None
-        self._core_now_s = -math.inf  # the newest time given to the core
-        self._event_limits = {
-            self._codec.message_name(t): TokenBucket(_cycle_s(self._codec, t))
-            for t in EVENT_PATH_FRAMES
-        }
+        self._rx_dropped = 0
         self._folder = TransitionFolder()
-        self._bus_error_unreported = False  # a fault episode began since the last diagnostics
         self._sup = BusSupervisor(open_bus, self._on_frame, self._on_bus_event, clock=clock)
         self._stop_requested: asyncio.Event | None = None
         self._stop_reason = ""
-        self._stop_started_s: float | None = None
-        self._last_sent_command: InverterCommand | None = None
         self._last_status = ""
         self._ready = False
-        self.counters = BridgeCounters()
         self.schedule: CyclicSchedule | None = None
-        self.stats = CycleStats()
-        self.last_output: CoreOutput | None = None
         self.stopped_cleanly = False
 
     @property
@@ -194,11 +155,24 @@ class Bridge:
         """The bus supervisor (fault state and counters)."""
         return self._sup
 
+    @property
+    def counters(self) -> BridgeCounters:
+        """A snapshot of what the node and the receive queue counted."""
+        c = self.node.counters
+        return BridgeCounters(rx_frames=c.rx_frames, rx_errors=c.rx_errors,
+                              rx_dropped=self._rx_dropped, event_sends=c.event_sends,
+                              event_sends_limited=c.event_sends_limited, cycles=c.cycles,
+                              encode_errors=c.encode_errors)
+
+    @property
+    def last_output(self) -> CoreOutput | None:
+        """The core output whose frames the node sent last."""
+        return self.node.last_output
+
     def request_stop(self, reason: str) -> None:
-        """Begin the graceful stop (signal handler): STOPPING=1, then the core's ramp."""
-        if self._stop_started_s is not None:
+        """Begin the graceful stop (signal handler): STOPPING=1, then the node's ramp."""
+        if not self.node.request_stop(self._clock()):
             return
-        self._stop_started_s = self._clock()
         self._stop_reason = reason
         self._log.emit("info", ev.GATEWAY_STOPPING, reason=reason)
         self._notify(lambda n: n.stopping(f"stopping ({reason}): ramping torque to a safe value"))
@@ -211,7 +185,7 @@ class Bridge:
         if self._rxq:
             self._rx_wake.set()
         self._stop_requested = asyncio.Event()
-        if self._stop_started_s is not None:
+        if self.node.stopping:
             self._stop_requested.set()
         try:
             async with asyncio.TaskGroup() as tg:
@@ -231,9 +205,9 @@ class Bridge:
         """Queue a received data frame with its receive time (reader callback, on the loop)."""
         received_s = receive_time_s(msg.timestamp, self._clock(), self._wall_clock())
         if len(self._rxq) == RX_QUEUE_MAX_FRAMES:
-            self.counters.rx_dropped += 1  # the deque drops the oldest
+            self._rx_dropped += 1  # the deque drops the oldest
             self._log.limited("warning", ev.RX_OVERFLOW, "rx", received_s,
-                              queued=RX_QUEUE_MAX_FRAMES, dropped_total=self.counters.rx_dropped)
+                              queued=RX_QUEUE_MAX_FRAMES, dropped_total=self._rx_dropped)
         self._rxq.append((msg, received_s))
         if self._rx_wake is not None:
             self._rx_wake.set()
@@ -270,40 +244,23 @@ class Bridge:
         return done
 
     def _apply(self, msg: can.Message, received_s: float) -> None:
-        """Run one received frame through the codec and the core at its receive time."""
-        # The core's time never runs backwards: a frame that waited behind a tick is
-        # judged at that tick's time, the newest the core has seen.
-        now_s = received_s if received_s > self._core_now_s else self._core_now_s
-        self._core_now_s = now_s
-        self.counters.rx_frames += 1
-        result = self._rx.receive(msg)
-        if isinstance(result, DecodeError):
-            self.counters.rx_errors += 1
+        """Hand one received frame to the node at its receive time; send what it returns."""
+        step = self.node.on_message(msg, received_s)
+        rejected = step.rejected
+        if rejected is not None:
             self._log.limited("warning", ev.RX_REJECTED,
-                              f"{result.frame_id}:{result.kind.name}", now_s,
-                              frame=result.message_name, frame_id=result.frame_id,
-                              kind=result.kind.name, detail=result.detail)
-        out = self._core.on_frame(result, now_s)
-        if out is None:
-            return
-        self._log_core_events(out, now_s)
-        if self._stop_started_s is not None:
-            return  # the cyclic task's shutdown ramp is authoritative now
-        self.last_output = out
-        if out.inverter_command == self._last_sent_command:
-            return
-        limit = self._event_limits.get(result.message_name or "")
-        if limit is not None and not limit.take(now_s):
-            self.counters.event_sends_limited += 1
-            return
-        self.counters.event_sends += 1
-        self._send_command(out.inverter_command)
+                              f"{rejected.frame_id}:{rejected.kind.name}", step.now_s,
+                              frame=rejected.message_name, frame_id=rejected.frame_id,
+                              kind=rejected.kind.name, detail=rejected.detail)
+        if step.output is not None:
+            self._log_core_events(step.output, step.now_s)
+        self._send(step)
 
     # --- cyclic task ----------------------------------------------------------------
 
     async def _cyclic_loop(self) -> None:
         start_s = self._clock()
-        sched = CyclicSchedule(self._period_s, start_s)
+        sched = CyclicSchedule(self.node.period_s, start_s)
         self.schedule = sched
         watchdog = (Pacer(self._watchdog_interval_s, start_s)
                     if self._watchdog_interval_s is not None else None)
@@ -318,99 +275,56 @@ class Bridge:
         """One cycle at its wake-up; True when the graceful stop has sent its final frames."""
         wake_s = self._clock()
         lateness_s = sched.woke(wake_s)
-        self.stats.record(wake_s)
-        self.counters.cycles += 1
-        # What arrived before the deadline counts for this tick (a frame that waited while
-        # the loop was busy must not look missing); bounded, so a flood cannot hold the tick.
+        # What arrived before the deadline counts for this cycle (a frame that waited while
+        # the loop was busy must not look missing); bounded, so a flood cannot hold it.
         self._drain(PRE_TICK_RX_BUDGET_S, wake_s)
-        now_s = max(self._clock(), self._core_now_s)
-        self._core_now_s = now_s
-        if self._stop_started_s is not None:
-            if self._stop_cycle(now_s, sched.index):
-                return True
-        else:
-            out = self._core.tick(now_s)
-            self.last_output = out
-            self._log_core_events(out, now_s)
-            self._send_cycle(out, sched.index)
+        sup = self._sup
+        stopping = self.node.stopping
+        step = self.node.cycle(self._clock(), sched.index, ShellStatus(
+            wake_s=wake_s, bus_error=sup.bus_error, bus_episodes=sup.episode,
+            bus_error_frames=sup.error_frames, cycle_overruns=sched.overruns + sched.skipped))
+        out = step.output
+        assert out is not None  # a cycle always has an output
+        now_s = step.now_s
+        self._log_core_events(out, now_s)
+        self._send(step)
+        if step.final:
+            self._stopped(out, now_s)
+            return True
+        if not stopping:
             self._maybe_ready(now_s - start_s)
             self._update_status(out)
         self._release_folded(now_s)
         if watchdog is not None and watchdog.due(now_s):
             self._notify(lambda n: n.watchdog())
-        step = sched.advance(self._clock())
-        if lateness_s > sched.overrun_tolerance_s or step.skipped:
+        step_next = sched.advance(self._clock())
+        if lateness_s > sched.overrun_tolerance_s or step_next.skipped:
             self._log.limited("warning", ev.CYCLE_OVERRUN, "cyclic", now_s,
-                              lateness_ms=round(lateness_s * 1e3, 3), skipped=step.skipped,
-                              overruns=sched.overruns, skipped_total=sched.skipped)
+                              lateness_ms=round(lateness_s * 1e3, 3),
+                              skipped=step_next.skipped, overruns=sched.overruns,
+                              skipped_total=sched.skipped)
         return False
 
-    def _stop_cycle(self, now_s: float, index: int) -> bool:
-        """One cycle of the graceful stop; True when the final frames have been sent."""
-        assert self._stop_started_s is not None
-        out = self._core.shutdown(now_s)
-        self.last_output = out
-        self._log_core_events(out, now_s)
-        elapsed_s = now_s - self._stop_started_s
-        final = out.safe_to_stop or elapsed_s >= self._stop_ramp_max_s
-        # The last cycle also sends the diagnostics, so loggers see the final state.
-        self._send_cycle(out, index, diag=final)
-        if not final:
-            return False
+    def _stopped(self, out: CoreOutput, now_s: float) -> None:
+        """Log how the graceful stop ended, once it has sent its final frames."""
+        started_s = self.node.stop_started_s
+        assert started_s is not None
         self.stopped_cleanly = out.safe_to_stop
         self._log.emit(
             "info" if out.safe_to_stop else "warning", ev.GATEWAY_STOPPED,
-            reason=self._stop_reason, ramp_s=round(elapsed_s, 3), safe=out.safe_to_stop,
-            torque_command_nm=out.inverter_command.torque_command_nm,
+            reason=self._stop_reason, ramp_s=round(now_s - started_s, 3),
+            safe=out.safe_to_stop, torque_command_nm=out.inverter_command.torque_command_nm,
             intervention_state=out.torque_feedback.intervention_state.name,
         )
-        return True
 
-    def _send_cycle(self, out: CoreOutput, index: int, *, diag: bool = False) -> None:
-        self._send_command(out.inverter_command)
-        self._send(out.torque_feedback)
-        self._send(out.torque_limits)
-        # On its own grid of cycle indices: when the scheduler skips the cycle a diagnostics
-        # frame was due in, it goes out in the next cycle run instead of 100 ms later.
-        if diag or index >= self._next_diag_index:
-            frame = self._diagnostics(out)
-            if self._send(frame) and frame.faults.bus_error:
-                self._bus_error_unreported = False
-            self._next_diag_index = (index // self._diag_every + 1) * self._diag_every
-
-    def _diagnostics(self, out: CoreOutput) -> GatewayDiagnostics:
-        sched = self.schedule
-        overruns = (sched.overruns + sched.skipped) if sched is not None else 0
-        # An episode is usually over by the time a frame can go out again (the first send
-        # on the re-opened bus ends it), so a fault episode is remembered until a
-        # diagnostics frame that says so has been sent.
-        bus_error = out.faults.bus_error or self._sup.bus_error or self._bus_error_unreported
-        faults = (out.faults if bus_error == out.faults.bus_error
-                  else dataclasses.replace(out.faults, bus_error=bus_error))
-        return GatewayDiagnostics(
-            state=out.gateway_state,
-            faults=faults,
-            cycle_time_max_ms=min(self.stats.take_max_ms(), DIAG_CYCLE_TIME_MAX_MS),
-            cycle_overruns=min(overruns, DIAG_COUNTER_MAX),
-            # The core's count (codec rejections plus its own plausibility rejections) and
-            # the error frames the controller reported.
-            rx_error_count=min(out.diagnostics.rx_error_count + self._sup.error_frames,
-                               DIAG_COUNTER_MAX),
-        )
-
-    def _send_command(self, cmd: InverterCommand) -> None:
-        if self._send(cmd):
-            self._last_sent_command = cmd
-
-    def _send(self, frame: Frame) -> bool:
-        try:
-            msg = self._tx.encode(frame)
-        except EncodeError as exc:
-            self.counters.encode_errors += 1
-            self._log.limited("error", ev.ENCODE_FAILED, type(frame).__name__,
-                              self._clock(), frame=type(frame).__name__, detail=str(exc))
-            return False
-        return self._sup.send(msg)
+    def _send(self, step: NodeStep) -> None:
+        """Send the node's frames in order; report refused ones and encode failures."""
+        for failure in step.encode_failures:
+            self._log.limited("error", ev.ENCODE_FAILED, failure.frame, self._clock(),
+                              frame=failure.frame, detail=failure.detail)
+        for msg in step.frames:
+            if not self._sup.send(msg):
+                self.node.send_failed(msg)
 
     # --- systemd and logs -----------------------------------------------------------
 
@@ -451,7 +365,6 @@ class Bridge:
 
     def _on_bus_event(self, event: BusEvent) -> None:
         if isinstance(event, BusDown):
-            self._bus_error_unreported = True
             self._log.emit("warning", ev.BUS_DOWN, episode=event.episode,
                            kind=event.kind.value, detail=event.detail)
         elif isinstance(event, BusErrorFrame):
@@ -489,11 +402,3 @@ class Bridge:
         if folded:
             fields["folded"] = folded
         self._log.emit(level, name, **fields)
-
-def _cycle_s(codec: Codec, frame_type: type[Frame]) -> float:
-    cycle_ms = codec.cycle_time_ms(frame_type)
-    if cycle_ms is None or cycle_ms <= 0:
-        msg = f"the DBC gives {frame_type.__name__} no cycle time (GenMsgCycleTime)"
-        raise ValueError(msg)
-    return cycle_ms / 1e3
-

@@ -14,9 +14,6 @@ from dataclasses import dataclass
 # A wake-up counts as late (an overrun) only beyond this: the event loop's timer resolution
 # is one millisecond (epoll rounds its timeout up), which is jitter, not an overrun.
 DEFAULT_OVERRUN_TOLERANCE_S = 0.002
-# Credit of a TokenBucket this close to one event counts as one: the elapsed times it is
-# built from are differences of floats, and an event exactly one interval later must pass.
-CREDIT_ROUNDING = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,26 +82,6 @@ class CyclicSchedule:
         return Step(deadline_s=self.deadline(nxt), index=nxt, skipped=skip)
 
 
-class CycleStats:
-    """Longest period between consecutive wake-ups since the last report (s)."""
-
-    def __init__(self) -> None:
-        self._last_wake_s: float | None = None
-        self._max_period_s = 0.0
-
-    def record(self, wake_s: float) -> None:
-        """Record a wake-up of the cyclic task at ``wake_s`` (monotonic s)."""
-        if self._last_wake_s is not None:
-            self._max_period_s = max(self._max_period_s, wake_s - self._last_wake_s)
-        self._last_wake_s = wake_s
-
-    def take_max_ms(self) -> float:
-        """Longest period since the previous call (ms); resets the maximum."""
-        out = self._max_period_s * 1e3
-        self._max_period_s = 0.0
-        return out
-
-
 class Pacer:
     """Fires at most once per interval, on the clock passed in (e.g. watchdog pings)."""
 
@@ -120,38 +97,4 @@ class Pacer:
         if now_s < self._next_s:
             return False
         self._next_s = now_s + self.interval_s
-        return True
-
-
-class TokenBucket:
-    """At most one event per ``interval_s`` in the long run, short bursts up to ``capacity``.
-
-    Pure: the caller passes the time. Credit accrues continuously at one per interval up to
-    ``capacity`` and each event taken costs one. A capacity of 1.5 lets an event through
-    that comes up to half an interval early (jitter) without letting the rate exceed one
-    per interval over any longer stretch.
-    """
-
-    def __init__(self, interval_s: float, capacity: float = 1.5) -> None:
-        if not (interval_s > 0.0 and math.isfinite(interval_s)):
-            msg = f"interval_s must be a positive finite number, got {interval_s!r}"
-            raise ValueError(msg)
-        if not capacity >= 1.0:
-            msg = f"capacity must be at least 1, got {capacity!r}"
-            raise ValueError(msg)
-        self.interval_s = interval_s
-        self.capacity = capacity
-        self._credit = capacity
-        self._last_s: float | None = None
-
-    def take(self, now_s: float) -> bool:
-        """Take one event at ``now_s`` (s) if the credit allows; False when over the rate."""
-        if self._last_s is not None and now_s > self._last_s:
-            self._credit = min(self.capacity,
-                               self._credit + (now_s - self._last_s) / self.interval_s)
-        if self._last_s is None or now_s > self._last_s:
-            self._last_s = now_s
-        if self._credit < 1.0 - CREDIT_ROUNDING:
-            return False
-        self._credit = max(0.0, self._credit - 1.0)
         return True

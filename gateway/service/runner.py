@@ -15,7 +15,7 @@ import can
 
 from gateway import __version__
 from gateway.config import GatewayConfig
-from gateway.core import GatewayCore
+from gateway.node import GatewayNode
 from gateway.service import events as ev
 from gateway.service.bridge import Bridge
 from gateway.service.events import EventLog, describe_core_event
@@ -23,18 +23,10 @@ from gateway.service.logs import RateLimiter, get_logger
 from gateway.service.sd_notify import SystemdNotifier, watchdog_settings
 from gateway.transport.bus import open_bus
 from gateway.wire.codec import Codec
-from gateway.wire.frames import AsrRequest, InverterElectrical, InverterStatus, VcuDemand
 
 # A repeated event (same name and key) is logged at most once a second; the next one
 # that gets through says how many were held back.
 RATE_LIMIT_INTERVAL_S = 1.0
-# The frames the core consumes; on SocketCAN everything else is dropped by the kernel.
-RECEIVED_FRAMES = (AsrRequest, VcuDemand, InverterStatus, InverterElectrical)
-
-
-def receive_ids(codec: Codec) -> list[int]:
-    """CAN ids of the frames the gateway receives (for the acceptance filters)."""
-    return [codec.frame_id(t) for t in RECEIVED_FRAMES]
 
 
 def build_bridge(
@@ -45,24 +37,24 @@ def build_bridge(
     clock: Callable[[], float] = time.monotonic,
     wall_clock: Callable[[], float] = time.time,
 ) -> tuple[Bridge, EventLog]:
-    """Build the bridge for ``cfg``: core, bus factory, notifier and watchdog from ``env``.
+    """Build the bridge for ``cfg``: node, bus factory, notifier and watchdog from ``env``.
+
+    The bus opened by the factory receives only the node's accepted ids (on SocketCAN the
+    kernel drops every other frame).
 
     ``clock`` (monotonic s) and ``wall_clock`` (s, the clock of receive stamps) are the
     system's; tests pass virtual ones.
     """
-    codec = Codec()
-    ids = receive_ids(codec)
-    factory = bus_factory or functools.partial(open_bus, cfg.can, receive_ids=ids)
+    node = GatewayNode(cfg, Codec())
+    factory = bus_factory or functools.partial(open_bus, cfg.can,
+                                               receive_ids=node.accepted_ids)
     log = EventLog(get_logger("gateway.service"), RateLimiter(RATE_LIMIT_INTERVAL_S).allow)
     wd = watchdog_settings(env, os.getpid())
-    cycle_times_s = {codec.message_name(t): (codec.cycle_time_ms(t) or 10) / 1e3
-                     for t in RECEIVED_FRAMES}
     bridge = Bridge(
-        GatewayCore(cfg, cycle_times_s),
+        node,
         factory,
         log,
         describe_core_event,
-        codec=codec,
         notifier=SystemdNotifier(env),
         watchdog_interval_s=wd.ping_interval_s if wd is not None else None,
         clock=clock,

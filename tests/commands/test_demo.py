@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import random
 import subprocess
 import sys
 import time
@@ -11,20 +10,19 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+from lab.service_procs import REPO, loopback_bus
+
 DEMO_BUDGET_S = 90.0
 
 
 @pytest.mark.slow
 def test_demo_runs_both_modes_and_exits_0(tmp_path: Path) -> None:
     """The demo completes both runs, stops both processes cleanly and writes its outputs."""
-    rng = random.SystemRandom()
-    group = f"239.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}"
-    port = rng.randrange(20000, 60000)
+    bus = loopback_bus()
     start = time.monotonic()
     proc = subprocess.run(
-        [sys.executable, "-m", "gateway.commands.demo", "--out", str(tmp_path), "--group", group,
-         "--port", str(port)],
+        [sys.executable, "-m", "gateway.commands.demo", "--out", str(tmp_path),
+         "--group", bus.channel, "--port", str(bus.port)],
         cwd=REPO, capture_output=True, text=True, timeout=DEMO_BUDGET_S, check=False)
     took = time.monotonic() - start
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -554,7 +554,7 @@ def test_what_check_config_accepts_the_service_starts_with(data: dict[str, Any])
     with mock.patch.object(runner, "Codec", return_value=_CODEC):
         bridge, _ = runner.build_bridge(cfg, {}, bus_factory=no_bus)
     rig = Rig(cfg)
-    rig.core = bridge._core  # the service's own core, built from the same configuration
+    rig.core = bridge.node.core  # the service's own core, built from the same configuration
     max_rpm = cfg.speed_torque_map.max_speed_rpm
     # Standstill, inside, at and above the map, then reversing; no request, ASR, MSR.
     for speed_rpm, request in [(0.0, NO_REQUEST), (max_rpm / 2, asr(40.0, 60.0)),
@@ -564,7 +564,7 @@ def test_what_check_config_accepts_the_service_starts_with(data: dict[str, Any])
         rig.direction = DriveDirection.REVERSE if speed_rpm < 0 else DriveDirection.FORWARD
         rig.run(0.05)
     for index, out in enumerate(rig.outputs):
-        bridge._send_cycle(out, index, diag=True)
+        bridge.node._cycle_frames(out, index, diag=True)
     assert bridge.counters.encode_errors == 0
 
 

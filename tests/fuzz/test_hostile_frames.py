@@ -2,9 +2,10 @@
 
 Hypothesis draws sequences of valid, replayed, bit-flipped, CAN FD, remote, error,
 oversized and malformed frames and mixes them into the genuine 10 ms streams of the
-ESP, the VCU and the inverter. Each sequence goes through the same receive rules and
-core as the service (:class:`gateway.sim.run.offline.InMemoryGateway`: acceptance set,
-codec receiver with counters and CRC, supervision, adaptation, monitor). Invariants:
+ESP, the VCU and the inverter. Each sequence goes through the service's frame rules
+(:class:`gateway.node.GatewayNode`: acceptance set, codec receiver with counters and
+CRC, event path, cycle) and core (supervision, adaptation, monitor). Error frames and
+extended ids do not reach the core, as on the service's bus. Invariants:
 
 - no exception escapes;
 - the command never exceeds the monitor's permissible torque, nor falls below its
@@ -38,7 +39,7 @@ from hypothesis import strategies as st
 
 from gateway.config import GatewayConfig
 from gateway.core import CoreOutput
-from gateway.sim.run.offline import InMemoryGateway
+from gateway.node import GatewayNode
 from gateway.wire.codec import Codec, Transmitter
 from gateway.wire.frames import (
     AsrRequest,
@@ -167,10 +168,11 @@ def _copy(msg: can.Message) -> can.Message:
 
 @dataclass
 class Run:
-    """Drives an InMemoryGateway on virtual time and checks every output."""
+    """Drives a GatewayNode on virtual time and checks every output."""
 
-    gw: InMemoryGateway = field(default_factory=lambda: InMemoryGateway(CFG, CODEC))
+    gw: GatewayNode = field(default_factory=lambda: GatewayNode(CFG, CODEC))
     t: float = 0.0
+    cycles: int = 0
     last: CoreOutput | None = None
     limit_nm: float = float("inf")  # the genuine request's torque (inf: none)
     slow_only: bool = False  # the genuine request acts through the slow path alone
@@ -182,7 +184,8 @@ class Run:
         self._check()
 
     def tick(self, partners: Partners) -> CoreOutput:
-        self.gw.tick(self.t)
+        self.gw.cycle(self.t, self.cycles)
+        self.cycles += 1
         out = self._check()
         assert out is not None
         # The inverter follows the command one frame later, as a compliant one does.

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import random
 import time
 
 import can
 import pytest
 
+from gateway.config import CanConfig
+from gateway.transport.bus import open_bus
 from gateway.transport.udp_loopback import UdpLoopbackBus
 from gateway.wire.frames import (
     AsrRequest,
@@ -16,7 +17,8 @@ from gateway.wire.frames import (
     InverterMode,
     TorqueFeedback,
 )
-from lab.latency_peer import GATEWAY_IDS, Peer, drain, next_slot, open_bus
+from lab.latency_peer import GATEWAY_IDS, Peer, drain, next_slot
+from lab.service_procs import random_group, random_port
 
 SETTLE_S = 0.2  # loopback datagrams are queued long before this
 
@@ -35,9 +37,14 @@ def test_next_slot_resumes_at_the_next_deadline_ahead(index: int, elapsed: float
 
 @pytest.fixture
 def endpoint() -> tuple[str, int]:
-    """A random group in 239.76/16 and a random high port."""
-    rng = random.SystemRandom()
-    return f"239.76.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}", rng.randrange(20000, 60000)
+    """A multicast group and port of this test alone."""
+    return random_group(), random_port()
+
+
+def _peer_bus(group: str, port: int) -> can.BusABC:
+    """The bus as the peer opens it: the gateway's own factory, the gateway's ids only."""
+    cfg = CanConfig(interface="udp_loopback", channel=group, port=port)
+    return open_bus(cfg, receive_ids=GATEWAY_IDS)
 
 
 def _command(torque_nm: float) -> InverterCommand:
@@ -50,7 +57,7 @@ def test_arrival_is_the_kernel_timestamp_not_the_read_time(endpoint: tuple[str, 
     """A response read late is timed at its arrival; the read delay is kept apart."""
     group, port = endpoint
     with UdpLoopbackBus(channel=group, port=port) as gateway, \
-            open_bus("udp_loopback", group, port, receive_ids=GATEWAY_IDS) as bus:
+            _peer_bus(group, port) as bus:
         peer = Peer(bus, 90.0, 20.0)
         peer.pending = (time.monotonic(), 100.0)
         gateway.send(peer.codec.encode(_command(100.0), 0))
@@ -67,7 +74,7 @@ def test_peer_bus_passes_only_the_gateway_frames(endpoint: tuple[str, int]) -> N
     """Unrelated ids (the background load) and ESP frames are filtered; commands pass."""
     group, port = endpoint
     with UdpLoopbackBus(channel=group, port=port) as other, \
-            open_bus("udp_loopback", group, port, receive_ids=GATEWAY_IDS) as bus:
+            _peer_bus(group, port) as bus:
         peer = Peer(bus, 90.0, 20.0)
         other.send(can.Message(arbitration_id=0x400, is_extended_id=False, data=bytes(8)))
         other.send(peer.codec.encode(AsrRequest(
@@ -86,7 +93,7 @@ def test_feedback_times_are_arrival_times(endpoint: tuple[str, int]) -> None:
     """Missed cycles are judged on when feedback reached the socket, not when it was read."""
     group, port = endpoint
     with UdpLoopbackBus(channel=group, port=port) as gateway, \
-            open_bus("udp_loopback", group, port, receive_ids=GATEWAY_IDS) as bus:
+            _peer_bus(group, port) as bus:
         peer = Peer(bus, 90.0, 20.0)
         before = time.monotonic()
         gateway.send(peer.codec.encode(TorqueFeedback(

@@ -1,43 +1,43 @@
-"""GW_Diagnostics keeps its 100 ms grid when the cyclic task skips cycles."""
+"""GW_Diagnostics keeps its 100 ms grid in the service when the cyclic task skips cycles.
+
+The grid rule itself is the node's (``tests/node``); here the real bridge on virtual
+time stalls over the cycle a diagnostics frame was due in, and the frame must go out in
+the first cycle that runs after the stall, then on the grid again.
+"""
 
 from __future__ import annotations
 
-import can
 import pytest
 
-from gateway.config import CanConfig, GatewayConfig
-from gateway.service.runner import build_bridge
-from gateway.wire.codec import Codec
 from gateway.wire.frames import GatewayDiagnostics
+from tests.service.virtual_rig import PERIOD_S, running_rig
+from tests.service.virtual_time import VirtualClock, run
+
+DIAG_EVERY = 10  # GW_Diagnostics' 100 ms over GW_InverterCommand's 10 ms (the DBC's)
+STALL_S = 0.032  # the process gets no CPU over the cycle the diagnostics were due in
 
 
-def _diag_cycles(indices: list[int], monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    cfg = GatewayConfig(can=CanConfig(interface="virtual", channel="diag-grid"))
-    bridge, _ = build_bridge(cfg, {})
-    sent: list[can.Message] = []
+def test_a_diagnostics_frame_due_in_a_skipped_cycle_goes_out_in_the_next_cycle_run() -> None:
+    """A 32 ms stall over the due cycle: sent right after the stall, then 100 ms grid."""
+    clock = VirtualClock()
 
-    def capture(msg: can.Message) -> bool:
-        sent.append(msg)
-        return True
+    async def main() -> None:
+        async with running_rig(clock) as rig:
+            sched = rig.bridge.schedule
+            assert sched is not None
+            # The cycle before a diagnostics cycle is due next: the stall covers both.
+            await rig.until(lambda: sched.index % DIAG_EVERY == DIAG_EVERY - 1)
+            due = sched.index + 1
+            skipped_before = sched.skipped
+            stall_end_s = clock.now() + STALL_S
+            clock.advance(STALL_S)
+            await rig.run_partners(0.2)
+            assert sched.skipped > skipped_before  # the due cycle never ran
+            times = [t for t, _ in rig.sent(GatewayDiagnostics, stall_end_s)]
+            # Not one period later: in the same wake-up as the late cycle after the stall.
+            assert times[0] == pytest.approx(stall_end_s, abs=1e-9)
+            assert times[1] == pytest.approx(sched.deadline(due + DIAG_EVERY), abs=1e-9)
+            assert times[2] - times[1] == pytest.approx(DIAG_EVERY * PERIOD_S, abs=1e-9)
+            assert len([t for t in times if t < times[1]]) == 1
 
-    monkeypatch.setattr(bridge.supervisor, "send", capture)
-    diag_id = Codec().frame_id(GatewayDiagnostics)
-    out = bridge._core.tick(0.0)  # one core output is all the cycles need
-    with_diag = []
-    for index in indices:
-        before = len(sent)
-        bridge._send_cycle(out, index)  # the send rule under test
-        if any(m.arbitration_id == diag_id for m in sent[before:]):
-            with_diag.append(index)
-    return with_diag
-
-
-def test_every_tenth_cycle_without_skips(monkeypatch: pytest.MonkeyPatch) -> None:
-    assert _diag_cycles(list(range(35)), monkeypatch) == [0, 10, 20, 30]
-
-
-def test_a_skipped_diagnostics_cycle_is_sent_in_the_next_cycle_run(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    """Cycles 19 and 20 skipped by a stall: the frame due at 20 goes out at 21, then 30."""
-    indices = [*range(19), 21, 22, 23, 29, 30, 31, 95, 96]
-    assert _diag_cycles(indices, monkeypatch) == [0, 10, 21, 30, 95]
+    run(clock, main())

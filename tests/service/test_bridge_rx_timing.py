@@ -1,6 +1,6 @@
 """The bridge's receive path on virtual time: receive stamps, floods, event-path rate, logs.
 
-Every test runs the real bridge (real core, codec and bus supervisor) on a virtual-time
+Every test runs the real bridge (real node, core, codec and bus supervisor) on a virtual-time
 event loop against a descriptor bus; the partners' frames are stamped as the kernel
 stamps them. A test says what each step costs in virtual time; nothing sleeps for real.
 """
@@ -58,8 +58,8 @@ def test_a_frame_that_waited_70_ms_is_judged_at_its_receive_time() -> None:
             assert out is not None
             assert out.gateway_state is GatewayState.NORMAL
             await _after_next_tick(rig)  # the warm-up's last frames are applied
-            spy = _SpyCore(rig.bridge._core)
-            rig.bridge._core = spy  # type: ignore[assignment]
+            spy = _SpyCore(rig.bridge.node.core)
+            rig.bridge.node.core = spy  # type: ignore[assignment]
             received_s = clock.now()
             frames = rig.partner_frames()  # stamped by the kernel now ...
             clock.advance(STALL_S)  # ... then the service did not run for 70 ms
@@ -87,8 +87,8 @@ def test_frames_received_during_a_stall_count_for_the_tick_after_it() -> None:
     async def main() -> None:
         async with running_rig(clock) as rig:
             await _after_next_tick(rig)
-            spy = _SpyCore(rig.bridge._core)
-            rig.bridge._core = spy  # type: ignore[assignment]
+            spy = _SpyCore(rig.bridge.node.core)
+            rig.bridge.node.core = spy  # type: ignore[assignment]
             t0 = clock.now()
             stamps = [clock.wall() + k * PERIOD_S for k in range(7)]
             batches = [rig.partner_frames(stamp_s=s) for s in stamps]
@@ -145,8 +145,8 @@ def test_a_flood_cannot_delay_the_cyclic_send_beyond_the_budget() -> None:
 
     async def main() -> None:
         async with running_rig(clock) as rig:
-            rig.bridge._rx = _CostlyReceiver(  # type: ignore[assignment]
-                rig.bridge._rx, clock, DECODE_COST_S)
+            rig.bridge.node._rx = _CostlyReceiver(  # type: ignore[assignment]
+                rig.bridge.node._rx, clock, DECODE_COST_S)
             rig.recv_cost[0] = RECV_COST_S
             t0 = clock.now()
             rig.inject(_hostile(rig, FLOOD_FRAMES))
@@ -214,7 +214,7 @@ def test_event_path_commands_are_limited_to_the_senders_rate() -> None:
 
     async def main() -> None:
         async with running_rig(clock) as rig:
-            rig.bridge._core = _FakeEventCore(rig.bridge._core)  # type: ignore[assignment]
+            rig.bridge.node.core = _FakeEventCore(rig.bridge.node.core)  # type: ignore[assignment]
             before = rig.bridge.counters.event_sends
             await _asr_flood(rig, 0.2)
             sends = rig.bridge.counters.event_sends - before
@@ -280,8 +280,8 @@ def test_flapping_state_changes_are_folded_into_a_count_per_second() -> None:
 
     async def main() -> None:
         async with running_rig(clock) as rig:
-            fake = _FakeEventCore(rig.bridge._core, _alternating_states)
-            rig.bridge._core = fake  # type: ignore[assignment]
+            fake = _FakeEventCore(rig.bridge.node.core, _alternating_states)
+            rig.bridge.node.core = fake  # type: ignore[assignment]
             before = len(rig.events(ev.INTERVENTION_STATE))
             await _asr_flood(rig, 2.0)
             await _after_next_tick(rig)

@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gateway.service.cyclic import CycleStats, CyclicSchedule, Pacer, TokenBucket
+from gateway.node import CycleStats, TokenBucket
+from gateway.service.cyclic import CyclicSchedule, Pacer
 
 PERIOD_S = 0.010
 

@@ -1,4 +1,4 @@
-"""The offline closed loop: the gateway core as the service runs it, outputs, the sim CLI."""
+"""The offline closed loop: the gateway node as the service runs it, outputs, the sim CLI."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def test_frames_cross_the_bus_through_the_codec_without_rejections() -> None:
     assert result.vehicle.esp.rx_errors == 0
     assert result.vehicle.inverter.rx_errors == 0
     # The bridge's event path: changed commands go out on received frames too.
-    assert result.gateway.event_sends > 0
+    assert result.gateway.counters.event_sends > 0
 
 
 def test_runs_are_deterministic() -> None:

@@ -3,11 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import os
-import random
-import signal
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,80 +24,36 @@ from gateway.sim.scenarios import SCENARIOS
 from gateway.sim.scenarios.base import ScenarioOptions
 from gateway.transport.bus import open_bus
 from gateway.wire.codec import Codec
-from gateway.wire.frames import GatewayFaults
+from gateway.wire.frames import GatewayState
+from lab.service_procs import loopback_bus, start_gateway, write_gateway_config
 from tests.core.rig import NO_REQUEST
-from tests.service.harness import STALL_EXPLAINS_S, TIMEOUT_FAULTS
-
-REPO = Path(__file__).resolve().parents[2]
 
 
-def unique_bus() -> tuple[str, int]:
-    """A multicast group and port of this test alone."""
-    rng = random.SystemRandom()
-    return (f"239.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}",
-            rng.randrange(20000, 60000))
-
-
-def write_config(tmp_path: Path) -> Path:
-    group, port = unique_bus()
-    path = tmp_path / "gateway.toml"
-    path.write_text(f'[can]\ninterface = "udp_loopback"\nchannel = "{group}"\nport = {port}\n'
-                    '\n[logging]\nlevel = "warning"\nformat = "json"\n', encoding="utf-8")
-    return path
+def _config(tmp_path: Path) -> Path:
+    return write_gateway_config(tmp_path / "gateway.toml", loopback_bus())
 
 
 @pytest.fixture
 def gateway(tmp_path: Path) -> Iterator[Path]:
     """`asr-gateway run` as a separate process; stopped with SIGTERM afterwards."""
-    config = write_config(tmp_path)
-    env = {k: v for k, v in os.environ.items() if k not in ("NOTIFY_SOCKET", "WATCHDOG_USEC")}
-    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "run", "--config",
-                             str(config)], cwd=REPO, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    config = _config(tmp_path)
+    service = start_gateway(config)
     try:
         yield config
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            _, err = proc.communicate(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
-            raise
-    assert proc.returncode == 0, err
-
-
-# The timeout faults a stall explains (tests/service/harness.py), and one more: the
-# simulated inverter reports its own command timeout (a fault code) when the gateway's
-# commands stop for 50 ms: inverter_reported.
-TIMEOUT_FAULT_BITS = TIMEOUT_FAULTS.as_bits() | GatewayFaults(inverter_reported=True).as_bits()
-
-
-def assert_gateway_normal_but_for_stalls(a: dict[str, np.ndarray],
-                                         stalls: list[tuple[float, float]]) -> None:
-    """The gateway reports NORMAL, except shortly after a stall of either process.
-
-    The host stalls a process now and then for tens of ms. When the vehicle process
-    stalls, its frames stop and the gateway rightly times them out; when the gateway
-    stalls, its own overrun counter rises. Either explains a timeout fault; nothing
-    explains another fault or a non-NORMAL state without a stall.
-    """
-    t, state, bits = a["t_s"], a["gateway_state"], a["gateway_faults"].astype(np.int64)
-    overruns = a["gateway_cycle_overruns"]
-    assert state[-1] in (1.0, 2.0, 3.0)  # the gateway came up
-    for j in np.flatnonzero(state != 1.0):
-        assert bits[j] & ~TIMEOUT_FAULT_BITS == 0, f"fault bits {bits[j]:#x} at t = {t[j]:.2f} s"
-        window = (t >= t[j] - STALL_EXPLAINS_S) & (t <= t[j])
-        vehicle_stalled = any(t[j] - STALL_EXPLAINS_S <= ts <= t[j] for ts, _ in stalls)
-        gateway_stalled = bool(np.ptp(overruns[window]) > 0) if np.any(window) else False
-        assert vehicle_stalled or gateway_stalled, (
-            f"gateway state {state[j]:g} at t = {t[j]:.2f} s with no stall before it; "
-            f"stalls: {stalls}")
+        code = service.stop()
+    assert code == 0, service.log_text()
 
 
 @pytest.mark.slow
-def test_loop_closes_with_the_service_process(gateway: Path) -> None:
-    """Real time on udp_loopback: ESP asks, the service acknowledges and cuts the torque."""
+@pytest.mark.rt
+def test_loop_closes_with_the_service_process_in_real_time(gateway: Path) -> None:
+    """Real time on udp_loopback: ESP asks, the service acknowledges and cuts the torque.
+
+    A real-time check (``make test-rt``): on a machine that stalls a process for tens of
+    ms the gateway rightly times the vehicle out, and this test fails. The same loop is
+    judged functionally offline (tests/sim) and on virtual time (tests/service).
+    """
     cfg = load_config(gateway)
     bus = open_bus(cfg.can, receive_ids=receive_ids(Codec()))
     try:
@@ -128,7 +79,12 @@ def test_loop_closes_with_the_service_process(gateway: Path) -> None:
     assert np.any(a["intervention_state"][active] == 1)  # REDUCTION
     reduced = active & (a["driver_demand_nm"] > 100.0)
     assert np.any(a["torque_command_nm"][reduced] < 0.5 * a["driver_demand_nm"][reduced])
-    assert_gateway_normal_but_for_stalls(a, st.stall_events)
+    # From the first NORMAL report on, the gateway stays NORMAL without a fault bit.
+    state, bits = a["gateway_state"], a["gateway_faults"]
+    up = int(np.argmax(state == GatewayState.NORMAL))
+    assert state[up] == GatewayState.NORMAL
+    assert np.all(state[up:] == GatewayState.NORMAL), np.unique(state[up:])
+    assert np.all(bits[up:] == 0), np.unique(bits[up:])
     diag = result.vehicle.gateway_diagnostics
     assert diag is not None
     assert diag.rx_error_count <= 0.02 * st.frames_sent  # frames the gateway rejected
@@ -149,13 +105,13 @@ def test_no_gateway_is_reported_after_the_connect_timeout() -> None:
 
 def test_vehicle_cli_exits_3_without_a_gateway(tmp_path: Path) -> None:
     """`asr-gateway vehicle` with no gateway on its bus gives up with exit status 3."""
-    config = write_config(tmp_path)
+    config = _config(tmp_path)
     assert main(["vehicle", "--config", str(config), "--connect-timeout-s", "0.3"]) == 3
 
 
 def test_vehicle_cli_refuses_a_bad_duration(tmp_path: Path) -> None:
     """A non-positive --duration-s is a usage error (exit 2)."""
-    config = write_config(tmp_path)
+    config = _config(tmp_path)
     assert main(["vehicle", "--config", str(config), "--duration-s", "0"]) == 2
 
 

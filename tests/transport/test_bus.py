@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import random
 import time
 import uuid
 from collections.abc import Callable
@@ -14,6 +13,7 @@ import pytest
 from gateway.config import CanConfig
 from gateway.transport.bus import BusOpenError, acceptance_filters, open_bus
 from gateway.transport.udp_loopback import UdpLoopbackBus
+from lab.service_procs import random_group, random_port
 
 
 def _msg(arbitration_id: int) -> can.Message:
@@ -36,10 +36,7 @@ def _virtual() -> CanConfig:
 
 
 def _loopback() -> CanConfig:
-    rng = random.SystemRandom()
-    return CanConfig(interface="udp_loopback",
-                     channel=f"239.74.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}",
-                     port=rng.randrange(20000, 60000))
+    return CanConfig(interface="udp_loopback", channel=random_group(), port=random_port())
 
 
 def test_virtual_bus_opened_twice_exchanges_frames_both_ways() -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import select
 import shutil
 import socket
@@ -22,6 +21,7 @@ from gateway.transport.udp_loopback import (
     UdpLoopbackBus,
     parse_group,
 )
+from lab.service_procs import random_group, random_port
 from tests.transport.udp_pair import A_ID, B_ID
 from tests.transport.udp_peer import frame_payload
 
@@ -35,10 +35,8 @@ CONFINEMENT_FRAMES = 2000
 
 @pytest.fixture
 def endpoint() -> tuple[str, int]:
-    """A random group in 239.74/16 and a random high port, so parallel runs never meet."""
-    rng = random.SystemRandom()
-    group = f"239.74.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}"
-    return group, rng.randrange(20000, 60000)
+    """A multicast group and port of this test alone."""
+    return random_group(), random_port()
 
 
 @pytest.fixture

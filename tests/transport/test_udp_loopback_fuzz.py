@@ -8,7 +8,6 @@ either returned as a well-formed frame or counted as malformed.
 from __future__ import annotations
 
 import math
-import random
 import socket
 import time
 from collections.abc import Iterator
@@ -31,6 +30,7 @@ from gateway.transport.udp_loopback import (
     UdpLoopbackBus,
     decode_datagram,
 )
+from lab.service_procs import random_group, random_port
 
 # Every filter field is computed on (mask 0 passes all): a wrongly typed identifier that
 # reached the filter would raise there, as it did before the fields were checked.
@@ -180,9 +180,8 @@ def _is_sentinel(datagram: bytes) -> bool:
 
 @pytest.fixture
 def endpoint() -> tuple[str, int]:
-    """A random group in 239.76/16 and a random high port, so parallel runs never meet."""
-    rng = random.SystemRandom()
-    return f"239.76.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}", rng.randrange(20000, 60000)
+    """A multicast group and port of this test alone."""
+    return random_group(), random_port()
 
 
 @pytest.fixture

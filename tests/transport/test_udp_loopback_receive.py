@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import random
 import select
 import time
 from collections.abc import Iterator
@@ -12,6 +11,7 @@ import pytest
 
 from gateway.transport import udp_loopback
 from gateway.transport.udp_loopback import UdpLoopbackBus
+from lab.service_procs import random_group, random_port
 
 ONLY_0x100: list[can.typechecking.CanFilter] = [{"can_id": 0x100, "can_mask": 0x7FF}]
 # Loopback datagrams are in the receiver's socket well before this (they are delivered
@@ -21,9 +21,8 @@ SETTLE_S = 0.2
 
 @pytest.fixture
 def endpoint() -> tuple[str, int]:
-    """A random group in 239.75/16 and a random high port, so parallel runs never meet."""
-    rng = random.SystemRandom()
-    return f"239.75.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}", rng.randrange(20000, 60000)
+    """A multicast group and port of this test alone."""
+    return random_group(), random_port()
 
 
 @pytest.fixture

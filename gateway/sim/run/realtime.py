@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -68,7 +69,7 @@ STALL_REBASE_S = 0.02
 MIN_FRAME_SPACING_S = 0.5 * ECU_CYCLE_S
 DEFAULT_CONNECT_TIMEOUT_S = 10.0
 # The frames the vehicle receives: everything the gateway sends.
-RECEIVED_FRAMES = (InverterCommand, TorqueFeedback, TorqueLimits, GatewayDiagnostics)
+VEHICLE_RECEIVES = (InverterCommand, TorqueFeedback, TorqueLimits, GatewayDiagnostics)
 
 
 class GatewayNotFoundError(RuntimeError):
@@ -77,7 +78,7 @@ class GatewayNotFoundError(RuntimeError):
 
 def receive_ids(codec: Codec) -> list[int]:
     """CAN ids the vehicle process listens to (acceptance filter of its bus)."""
-    return [codec.frame_id(t) for t in RECEIVED_FRAMES]
+    return [codec.frame_id(t) for t in VEHICLE_RECEIVES]
 
 
 @dataclass(slots=True)
@@ -102,8 +103,10 @@ class PacingStats:
 
     def to_json(self) -> dict[str, object]:
         """Return the summary.json object of the pacing statistics."""
-        late = sorted(self.lateness_s)
-        p99 = late[int(0.99 * (len(late) - 1))] if late else 0.0
+        late = self.lateness_s
+        # Linear interpolation between closest ranks, as lab.stats.percentile and numpy do.
+        p99 = (statistics.quantiles(late, n=100, method="inclusive")[98] if len(late) > 1
+               else late[0] if late else 0.0)
         return {
             "physics_steps": self.steps,
             "missed_deadlines": self.missed_deadlines,
