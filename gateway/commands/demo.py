@@ -14,7 +14,8 @@
    plots.
 
 No hardware, no root. Exit 0 when both runs completed and both processes stopped
-cleanly, 1 otherwise. A failed criterion is a result to show, not a demo failure.
+cleanly, 1 otherwise, 2 when the ``sim`` extra is not installed. A failed criterion is a
+result to show, not a demo failure.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from gateway.commands.extras import require_sim_extra
 
 DEMO_GROUP = "239.74.163.9"  # administratively scoped, confined to lo by udp_loopback
 DEMO_PORT = 43199  # not the default 43113: a demo next to a running gateway stays apart
@@ -170,6 +173,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Run both modes, print the comparison and write the plots: 0 when both completed."""
+    if (missing := require_sim_extra("demo")) is not None:
+        return missing
     out_dir: Path = args.out
     out_dir.mkdir(parents=True, exist_ok=True)
     config = write_config(out_dir / "demo-gateway.toml", args.group, args.port)

@@ -1,4 +1,8 @@
-"""``asr-gateway map --config FILE [--out map.png]``: the speed-torque map as a table and a plot."""
+"""``asr-gateway map --config FILE [--out map.png]``: the speed-torque map as a table and a plot.
+
+The table comes from the scalar per-cycle curves and works on the base install; the
+plot needs numpy and matplotlib (the ``sim`` extra), imported only for ``--out``.
+"""
 
 from __future__ import annotations
 
@@ -6,20 +10,17 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
+from gateway.commands.extras import require_sim_extra
 from gateway.config import ConfigError, SpeedTorqueMapConfig, load_config
-from gateway.core.map_arrays import (
-    base_speed_rpm,
-    envelope_arrays,
-    regen_limit_at,
-    region_at,
-)
+from gateway.core.map_regions import base_speed_rpm, regen_limit_at, region_at
+from gateway.core.speed_torque_map import RPM_TO_RAD_PER_S, W_PER_KW, SpeedTorqueMap
 
 EXIT_CONFIG_ERROR = 2
 EXIT_WRITE_ERROR = 1
 # Speeds sampled for the plot and for finding where the battery starts to limit regen.
 PLOT_SAMPLES = 2001
+# Regen below the table by more than this (Nm) is limited, not a rounding difference.
+LIMITED_TOLERANCE_NM = 1e-9
 # The plot reaches a little past the top speed so the drop to 0 Nm is visible.
 PLOT_MARGIN = 1.05
 
@@ -38,19 +39,24 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--config", type=Path, required=True, metavar="FILE",
                    help="the gateway TOML configuration file")
-    p.add_argument("--out", type=Path, metavar="PNG", help="write the plot to this PNG file")
+    p.add_argument("--out", type=Path, metavar="PNG",
+                   help="write the plot to this PNG file (needs the sim extra)")
     p.set_defaults(func=run)
 
 
 def battery_knee_rpm(cfg: SpeedTorqueMapConfig) -> float | None:
-    """Lowest speed (rpm) where the battery's charge power limits regen, None if nowhere."""
-    speeds = np.linspace(0.0, cfg.max_speed_rpm, PLOT_SAMPLES)
-    env = envelope_arrays(cfg, speeds)
-    limited = (np.abs(env.regen_nm) < np.abs(env.regen_map_nm) - 1e-9) & (
-        speeds >= cfg.regen_fade_start_rpm)
-    if not limited.any():
-        return None
-    return float(speeds[np.argmax(limited)])
+    """Lowest speed (rpm) where the battery's charge power limits regen, None if nowhere.
+
+    Sampled on the plot's grid: the table rounds the knee to 10 rpm anyway.
+    """
+    curves = SpeedTorqueMap(cfg)
+    for i in range(PLOT_SAMPLES):
+        speed = cfg.max_speed_rpm * i / (PLOT_SAMPLES - 1)
+        if speed >= cfg.regen_fade_start_rpm and (
+                curves.regen_limit_nm(speed)
+                < curves.regen_curve_nm(speed) - LIMITED_TOLERANCE_NM):
+            return speed
+    return None
 
 
 def table_speeds(cfg: SpeedTorqueMapConfig) -> list[float]:
@@ -68,13 +74,14 @@ def format_table(cfg: SpeedTorqueMapConfig) -> str:
     header = ("speed rpm", "motoring Nm", "regen Nm", "motoring kW", "regen kW", "region",
               "regen limited by")
     rows = [header]
+    curves = SpeedTorqueMap(cfg)
     for speed in table_speeds(cfg):
-        env = envelope_arrays(cfg, [speed])
+        motoring, regen = curves.motoring_curve_nm(speed), curves.regen_limit_nm(speed)
+        omega = speed * RPM_TO_RAD_PER_S
         rows.append((
-            f"{speed:.0f}", f"{float(env.motoring_nm[0]):.1f}",
-            f"{abs(float(env.regen_nm[0])):.1f}", f"{float(env.motoring_power_kw[0]):.1f}",
-            f"{float(env.regen_power_kw[0]):.1f}", str(region_at(cfg, speed)),
-            str(regen_limit_at(cfg, speed))))
+            f"{speed:.0f}", f"{motoring:.1f}", f"{regen:.1f}",
+            f"{motoring * omega / W_PER_KW:.1f}", f"{regen * omega / W_PER_KW:.1f}",
+            str(region_at(cfg, speed)), str(regen_limit_at(cfg, speed))))
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
     lines = ["  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)) for row in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
@@ -87,9 +94,15 @@ def format_table(cfg: SpeedTorqueMapConfig) -> str:
 
 
 def draw(cfg: SpeedTorqueMapConfig, out: Path) -> None:
-    """Draw both envelopes over both directions of rotation, regions shaded, to a PNG."""
-    # Imported here: matplotlib takes half a second to import and only --out needs it.
+    """Draw both envelopes over both directions of rotation, regions shaded, to a PNG.
+
+    Needs the ``sim`` extra (numpy, matplotlib); :func:`run` checks for it first.
+    """
+    # Imported here: only --out needs them, and they are not in the base install.
+    import numpy as np  # noqa: PLC0415
     from matplotlib.figure import Figure  # noqa: PLC0415
+
+    from gateway.core.map_arrays import envelope_arrays  # noqa: PLC0415
 
     top = cfg.max_speed_rpm * PLOT_MARGIN
     speeds = np.linspace(-top, top, PLOT_SAMPLES)
@@ -157,13 +170,15 @@ def draw(cfg: SpeedTorqueMapConfig, out: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     """Print the table, draw the plot when asked; 0 on success."""
     path: Path = args.config
+    out: Path | None = args.out
+    if out is not None and (missing := require_sim_extra("map --out")) is not None:
+        return missing
     try:
         cfg = load_config(path)
     except ConfigError as exc:
         print(exc.render(), file=sys.stderr)
         return EXIT_CONFIG_ERROR
     print(format_table(cfg.speed_torque_map))
-    out: Path | None = args.out
     if out is not None:
         try:
             draw(cfg.speed_torque_map, out)

@@ -1,7 +1,8 @@
 """``asr-gateway sim SCENARIO``: run a scenario offline, closed loop with the gateway core.
 
 Exit status: 0 when every judged criterion passed, 1 when one failed (the run itself
-worked; its result is the failure), 2 for a usage, configuration or parameter error.
+worked; its result is the failure), 2 for a usage, configuration or parameter error, or
+when the ``sim`` extra is not installed.
 """
 
 from __future__ import annotations
@@ -10,11 +11,17 @@ import argparse
 import sys
 from pathlib import Path
 
+from gateway.commands.extras import require_sim_extra
 from gateway.config import ConfigError, GatewayConfig, load_config
 
 EXIT_PASS = 0
 EXIT_CRITERION_FAILED = 1
 EXIT_USAGE = 2
+# The names of ``gateway.sim.scenarios.SCENARIOS``, for the parsers of ``sim`` and
+# ``vehicle``: importing the scenarios needs numpy, and ``--help`` must work on the base
+# install. A test holds this list equal to the scenarios' own names.
+SCENARIO_NAMES: tuple[str, ...] = (
+    "dlc", "launch-low-mu", "launch-split-mu", "msr-low-mu", "sis", "swd")
 
 
 def mu_list(text: str) -> tuple[float, ...]:
@@ -50,8 +57,6 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``sim`` subcommand."""
-    from gateway.sim.scenarios import SCENARIOS  # noqa: PLC0415 - keep `--help` light
-
     p = sub.add_parser(
         "sim",
         help="run a scenario offline with the gateway core in the loop",
@@ -61,10 +66,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "as the service runs it (frames through the codec with E2E). Prints the "
             "criteria and the results and writes trace.csv, summary.json and PNG plots. "
             "Exit 0 when every criterion passed, 1 when one failed, 2 on a usage or "
-            "configuration error."
+            "configuration error. Needs the sim extra (numpy, matplotlib)."
         ),
     )
-    p.add_argument("scenario", choices=sorted(SCENARIOS), help="the scenario to run")
+    p.add_argument("scenario", choices=SCENARIO_NAMES, help="the scenario to run")
     p.add_argument("--out", type=Path, default=Path("build/sim"),
                    help="output directory (default build/sim/SCENARIO)")
     p.add_argument("--config", type=Path, default=None,
@@ -81,6 +86,8 @@ def load_gateway_config(path: Path | None) -> GatewayConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; see the module docstring for the exit status."""
+    if (missing := require_sim_extra("sim")) is not None:
+        return missing
     from gateway.sim.run.offline import run_offline  # noqa: PLC0415
     from gateway.sim.scenarios import SCENARIOS  # noqa: PLC0415
     from gateway.sim.scenarios.base import ScenarioError  # noqa: PLC0415

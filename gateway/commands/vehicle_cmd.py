@@ -4,7 +4,7 @@ Physics, ESP/ASR ECU, VCU and inverter run at 1 kHz with frames at the DBC cycle
 against a separately running ``asr-gateway run`` on the configured bus. Exit status:
 0 when every judged criterion passed (or the run was stopped by SIGTERM/SIGINT, then
 reported as partial), 1 when a criterion failed, 2 for a usage, configuration or bus
-error, 3 when the gateway did not answer.
+error or when the ``sim`` extra is not installed, 3 when the gateway did not answer.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING
 
-from gateway.commands.sim_cmd import add_scenario_options, load_gateway_config
+from gateway.commands.extras import require_sim_extra
+from gateway.commands.sim_cmd import SCENARIO_NAMES, add_scenario_options, load_gateway_config
 from gateway.config import ConfigError, GatewayConfig
 
 if TYPE_CHECKING:  # the simulation is imported only when the command runs
@@ -34,8 +35,6 @@ DEFAULT_SCENARIO = "launch-split-mu"
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``vehicle`` subcommand."""
-    from gateway.sim.scenarios import SCENARIOS  # noqa: PLC0415 - keep `--help` light
-
     p = sub.add_parser(
         "vehicle",
         help="run the simulated vehicle in real time against a running gateway",
@@ -44,12 +43,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "configured CAN bus in real time, talking to a separately running "
             "'asr-gateway run' with the same bus settings. Waits for the gateway, runs the "
             "scenario, prints its criteria, results and the deadline statistics, and "
-            "writes trace.csv, summary.json and plots when --out is given."
+            "writes trace.csv, summary.json and plots when --out is given. Needs the sim "
+            "extra (numpy, matplotlib)."
         ),
     )
     p.add_argument("--config", type=Path, required=True,
                    help="the gateway configuration file (its [can] section is the bus)")
-    p.add_argument("--scenario", choices=sorted(SCENARIOS), default=DEFAULT_SCENARIO,
+    p.add_argument("--scenario", choices=SCENARIO_NAMES, default=DEFAULT_SCENARIO,
                    help=f"the scenario to drive (default {DEFAULT_SCENARIO})")
     p.add_argument("--duration-s", type=float, default=None,
                    help="stop after this much scenario time (default: when it ends)")
@@ -139,6 +139,8 @@ def _report(args: argparse.Namespace, prep: _Prepared, result: RealtimeResult) -
 
 def run(args: argparse.Namespace) -> int:
     """Run the vehicle process; see the module docstring for the exit status."""
+    if (missing := require_sim_extra("vehicle")) is not None:
+        return missing
     from gateway.sim.run.realtime import (  # noqa: PLC0415
         GatewayNotFoundError,
         receive_ids,

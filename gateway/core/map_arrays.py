@@ -1,15 +1,17 @@
-"""Vectorised speed-torque map (numpy) for tables and plots, plus the map's regions.
+"""Vectorised speed-torque map (numpy) for the plots (``asr-gateway map --out``).
 
 Same curves as :mod:`gateway.core.speed_torque_map`, evaluated over arrays of speed.
 Signs here are physical for the four-quadrant picture: positive speed is forward
 rotation with forward selected, negative speed is reverse rotation with reverse
 selected; ``motoring_nm`` carries the sign of the rotation, ``regen_nm`` the opposite.
+
+numpy comes with the ``sim`` extra, so nothing on the service's path imports this
+module; the map's regions and the table's numbers are in :mod:`gateway.core.map_regions`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
@@ -18,29 +20,8 @@ from gateway.config import SpeedTorqueMapConfig
 
 RPM_TO_RAD_PER_S: float = 2.0 * np.pi / 60.0
 W_PER_KW: float = 1000.0
-# A row belongs to the constant-torque region while its motoring torque is within
-# this share of the peak: published tables are rounded.
-CONSTANT_TORQUE_SHARE: float = 0.99
 
 FloatArray = npt.NDArray[np.float64]
-
-
-class MapRegion(StrEnum):
-    """Operating region of the map at one speed."""
-
-    CONSTANT_TORQUE = "constant-torque"
-    CONSTANT_POWER = "constant-power"
-    FADE = "fade"
-    ABOVE_MAX = "above-max"
-
-
-class RegenLimit(StrEnum):
-    """Which bound sets the regenerative torque at one speed."""
-
-    MAP = "map"
-    BATTERY = "battery"
-    FADE = "fade"
-    NONE = "none"
 
 
 @dataclass(frozen=True)
@@ -87,35 +68,3 @@ def _fade(cfg: SpeedTorqueMapConfig, mag: FloatArray) -> FloatArray:
     if start <= end:
         return np.where(mag >= start, 1.0, 0.0)
     return np.clip((mag - end) / (start - end), 0.0, 1.0)
-
-
-def base_speed_rpm(cfg: SpeedTorqueMapConfig) -> float:
-    """End of the constant-torque region: last table speed at (nearly) peak torque."""
-    peak = max(p.motoring_torque_nm for p in cfg.points)
-    return max(p.speed_rpm for p in cfg.points
-               if p.motoring_torque_nm >= CONSTANT_TORQUE_SHARE * peak)
-
-
-def region_at(cfg: SpeedTorqueMapConfig, speed_rpm: float) -> MapRegion:
-    """Region at one speed: regen fade first, then constant torque up to the base speed."""
-    n = abs(speed_rpm)
-    if n > cfg.max_speed_rpm:
-        return MapRegion.ABOVE_MAX
-    if n < cfg.regen_fade_start_rpm:
-        return MapRegion.FADE
-    if n <= base_speed_rpm(cfg):
-        return MapRegion.CONSTANT_TORQUE
-    return MapRegion.CONSTANT_POWER
-
-
-def regen_limit_at(cfg: SpeedTorqueMapConfig, speed_rpm: float) -> RegenLimit:
-    """Which bound sets the regenerative torque at one speed."""
-    env = envelope_arrays(cfg, [speed_rpm])
-    regen, table = abs(float(env.regen_nm[0])), abs(float(env.regen_map_nm[0]))
-    if table <= 0.0:
-        return RegenLimit.NONE
-    if abs(speed_rpm) < cfg.regen_fade_start_rpm:
-        return RegenLimit.FADE
-    if regen < table:
-        return RegenLimit.BATTERY
-    return RegenLimit.MAP

@@ -14,7 +14,7 @@ DBC_NAME = "asr_gateway.dbc"
 def dbc_path() -> Path:
     """Path of the CAN database: the repository's ``dbc/`` or the copy inside the wheel."""
     here = Path(__file__).resolve().parent
-    for candidate in (here.parents[1] / "dbc" / DBC_NAME, here.parent / "data" / DBC_NAME):
+    for candidate in (here.parents[1] / "dbc" / DBC_NAME, here / "data" / DBC_NAME):
         if candidate.is_file():
             return candidate
     msg = f"CAN database {DBC_NAME} not found next to the gateway package"

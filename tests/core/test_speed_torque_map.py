@@ -10,11 +10,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from gateway.config import GatewayConfig, MapPoint, SpeedTorqueMapConfig
-from gateway.core.map_arrays import (
+from gateway.core.map_arrays import envelope_arrays
+from gateway.core.map_regions import (
     MapRegion,
     RegenLimit,
     base_speed_rpm,
-    envelope_arrays,
     regen_limit_at,
     region_at,
 )
