@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: all setup test test-rt check lint typecheck pytest fuzz bench soak demo clean
+.PHONY: all setup test test-rt check lint typecheck pytest docs fuzz bench soak demo clean
 
 all: test
 
@@ -34,7 +34,11 @@ pytest: $(STAMP)
 test-rt: $(STAMP)
 	$(BIN)/pytest -m rt
 
-test: check pytest
+# The documentation site: --strict turns every broken link or anchor into a failure.
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict --site-dir build/site
+
+test: check docs pytest
 
 # Nightly: the hostile-traffic fuzz suite with many more examples than make test runs.
 FUZZ_EXAMPLES ?= 5000

@@ -5,7 +5,7 @@ its reaction fields, and :func:`aggregate` combines them (the most severe gatewa
 state wins; any row that stops honouring the ESP, makes intervention impossible, or
 ramps the demand or the drive to zero does so). ``per_frame`` rows describe what
 happens to a single bad frame or call; they have no lasting state of their own.
-:func:`render_markdown` prints the same table for the README.
+:func:`render_markdown` prints the same table for docs/core.md.
 """
 
 from __future__ import annotations
@@ -226,7 +226,7 @@ def aggregate(active: Iterable[FaultId]) -> Reaction:
 
 
 def render_markdown() -> str:
-    """Render the fault table as Markdown (what the README shows)."""
+    """Render the fault table as Markdown (what docs/core.md shows)."""
     lines = [
         "| Fault | Condition | Reaction | Recovery | Gateway state | Fault bit |",
         "|-------|-----------|----------|----------|---------------|-----------|",

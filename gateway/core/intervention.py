@@ -20,7 +20,7 @@ core computes each cycle:
 the request in force. ``LIMITED`` means "the motor cannot follow the request", so it is
 entered only from ``REDUCTION`` or ``INCREASE`` and left at once when no request is
 honoured any more: without a request there is nothing to miss.
-:func:`render_markdown` prints the same table for the README.
+:func:`render_markdown` prints the same table for docs/core.md.
 """
 
 from __future__ import annotations
@@ -165,7 +165,7 @@ def _guard_text(guard: Guard) -> str:
 
 
 def render_markdown() -> str:
-    """Render the transition table as Markdown (what the README shows)."""
+    """Render the transition table as Markdown (what docs/core.md shows)."""
     lines = [
         "| # | From | When | To | Why |",
         "|---|------|------|----|-----|",

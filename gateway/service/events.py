@@ -2,7 +2,7 @@
 
 The names are an interface: dashboards and journald queries
 (``journalctl -u asr-gateway -o json | jq 'select(.event == "bus.down")'``) depend on
-them, so they are constants here and listed in the README; never rename one.
+them, so they are constants here and listed in docs/service.md; never rename one.
 """
 
 from __future__ import annotations

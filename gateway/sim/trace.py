@@ -1,6 +1,6 @@
 """The simulation trace: one row per 10 ms, the columns of ``trace.csv``.
 
-:data:`COLUMNS` is the one list of columns, with unit and meaning. The README's column
+:data:`COLUMNS` is the one list of columns, with unit and meaning. The simulation page's column
 reference is generated from it, and the recorder refuses a row that misses a column
 or adds an unknown one.
 """
@@ -156,7 +156,7 @@ def read_csv(path: Path) -> dict[str, FloatArray]:
 
 
 def column_reference_markdown() -> str:
-    """Render the README table of the trace columns: name, unit, meaning."""
+    """Render the docs table of the trace columns: name, unit, meaning."""
     lines = ["| column | unit | meaning |", "|---|---|---|"]
     lines.extend(f"| `{c.name}` | {c.unit} | {c.meaning} |" for c in COLUMNS)
     return "\n".join(lines)

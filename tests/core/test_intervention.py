@@ -182,7 +182,7 @@ def test_markdown_rendering_matches_the_table() -> None:
 
 
 def test_rendering_names_the_thresholds() -> None:
-    """The README text states the miss threshold and both debounce times."""
+    """The rendered table states the miss threshold and both debounce times."""
     text = render_markdown()
     assert f"{intervention.LIMITED_MISS_NM:g} Nm" in text
     assert f"{LIMITED_ENTER_S * 1e3:g} ms" in text
