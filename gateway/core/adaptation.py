@@ -115,17 +115,20 @@ def adapt(p: AdaptationParams, x: AdaptationInputs, s: AdaptationState) -> Adapt
     demand = x.demand_nm
     if x.asr_active:
         lag, ceiling = _asr_limit(p, x, s)
-        floor = -INF  # a reduction request overrides a fading MSR floor
+        # An MSR floor that an ASR request replaces: its drive part ends at once (a
+        # reduction request never gets more than the demand), but the regeneration MSR
+        # held back fades in as a ramp, not as a step of drag torque on the wheels MSR
+        # was keeping from locking.
+        floor = _fading_floor(s.floor_nm if s.floor_nm < 0.0 else 0.0, s.command_nm, rise,
+                              demand)
         hold = p.slow_tau_s
     else:
         hold = s.lag_hold_s - x.dt_s
         lag = s.slow_lag_nm if hold > 0.0 else NAN
-        if x.msr_active:
-            floor = x.msr_nm
-        else:
-            lowest = -x.brake_max_nm
-            floor = _fading_floor(s.floor_nm, s.command_nm, rise,
-                                  demand if demand > lowest else lowest)
+        # A fading floor is not ended at the envelope, as the ceiling is not: at standstill
+        # the regen envelope is 0, and the regeneration a moment later would be a step.
+        floor = (x.msr_nm if x.msr_active
+                 else _fading_floor(s.floor_nm, s.command_nm, rise, demand))
         # The ceiling keeps recovering whatever MSR asks, until it reaches what the driver
         # and MSR ask for: an MSR floor that replaced it (or one above the demand it
         # reached) would step the torque up in one cycle, and the wheel spins again. Not

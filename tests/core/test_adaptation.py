@@ -171,11 +171,34 @@ def test_msr_floor_below_a_recovering_ceiling_limits_regen() -> None:
 
 
 def test_asr_overrides_a_fading_msr_floor() -> None:
-    """A reduction request right after MSR is not held up by the MSR floor."""
+    """A reduction request right after MSR is not held up by the MSR floor.
+
+    The drive torque MSR asked for ends at once; the regeneration MSR held back comes
+    back at the recovery rate (a step of drag torque is what MSR was preventing).
+    """
     s = run(DIRECT, DRIVING, [inputs(msr=True, msr_nm=30.0, demand=-80.0)])
     s = adapt(DIRECT, inputs(asr=True, fast=0.0, slow=0.0, demand=-80.0), s)
+    assert s.command_nm == pytest.approx(-RATE * DT)
+    s = run(DIRECT, s, [inputs(asr=True, fast=0.0, slow=0.0, demand=-80.0)] * 30)
     assert s.command_nm == -80.0
     assert s.floor_nm == -INF
+
+
+def test_msr_floor_fades_past_a_zero_regen_envelope_at_standstill() -> None:
+    """MSR ends at standstill, where no regeneration is available; the car then rolls.
+
+    The floor is not ended at the envelope (as the ASR ceiling is not): when the regen
+    envelope opens a moment later, the regeneration MSR held back comes as a ramp.
+    """
+    s = run(DIRECT, DRIVING, [inputs(msr=True, msr_nm=0.0, demand=-23.0, brake=0.0)] * 5)
+    s = run(DIRECT, s, [inputs(demand=-23.0, brake=0.0)] * 2)
+    assert s.command_nm == 0.0
+    assert s.floor_nm > -INF  # still fading
+    before = s.command_nm
+    s = adapt(DIRECT, inputs(demand=-23.0, brake=22.0), s)
+    assert before - s.command_nm <= RATE * DT + 1e-9
+    s = run(DIRECT, s, [inputs(demand=-23.0, brake=22.0)] * 10)
+    assert s.command_nm == -22.0
 
 
 def test_to_zero_ramps_the_command_down_at_the_zero_rate() -> None:

@@ -102,3 +102,27 @@ def test_regeneration_returns_as_a_ramp_after_a_negative_floor() -> None:
     assert max(steps) <= rate * CYCLE_S + 1e-9  # regen deepens no faster than the ramp
     assert commands[-1] == COAST_REGEN_NM
     assert not outs[-1].faults.monitor_trip
+
+
+def test_an_asr_request_that_replaces_msr_brings_regeneration_back_as_a_ramp() -> None:
+    """MSR held regeneration at 0 Nm; an ASR request takes its place in the next frame.
+
+    The reduction acts at once (the ceiling caps the torque), but the regeneration MSR
+    held back fades in at the recovery rate, not as a step of drag torque, and the
+    monitor, which expects that ramp, stays quiet.
+    """
+    loop = Loop()
+    loop.run(1.0)
+    loop.request = replace(NO_REQUEST, msr_request=True, msr_torque_pct=0.0)
+    held = loop.run(0.3)[-1].inverter_command.torque_command_nm
+    assert held == 0.0
+    loop.request = replace(NO_REQUEST, asr_request=True, esp_intervention_active=True,
+                           torque_reduction_fast_pct=0.0, torque_reduct_slow_pct=0.0)
+    outs = loop.run(0.6)
+    rate = GatewayConfig().adaptation.recovery_rate_nm_per_s
+    commands = [held] + [o.inverter_command.torque_command_nm for o in outs]
+    steps = [a - b for a, b in itertools.pairwise(commands)]
+    assert max(steps) <= rate * CYCLE_S + 1e-9  # regen deepens no faster than the ramp
+    assert max(commands) <= 0.0  # never above the 0 % ASR ceiling
+    assert commands[-1] == COAST_REGEN_NM
+    assert not any(o.faults.monitor_trip for o in outs)
