@@ -7,7 +7,15 @@ import sys
 from collections.abc import Callable, Sequence
 
 from gateway import __version__
-from gateway.commands import check_config, demo, map_cmd, run_cmd, sim_cmd, vehicle_cmd
+from gateway.commands import (
+    check_config,
+    demo,
+    map_cmd,
+    replay_cmd,
+    run_cmd,
+    sim_cmd,
+    vehicle_cmd,
+)
 
 # Each subcommand module exposes ``register(subparsers)`` which adds its parser and
 # sets ``func``: a callable taking the parsed namespace and returning the exit code.
@@ -15,6 +23,7 @@ _COMMANDS: tuple[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]],
     check_config.register,
     demo.register,
     map_cmd.register,
+    replay_cmd.register,
     run_cmd.register,
     sim_cmd.register,
     vehicle_cmd.register,

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Final, NamedTuple
 
@@ -407,6 +408,57 @@ class GatewayNode:
         msg.timestamp = self._now_s
         frames.append(msg)
         return msg
+
+
+class GridEvent(NamedTuple):
+    """One call :func:`run_on_grid` made: a received frame (``msg``) or a cycle (its index)."""
+
+    msg: can.Message | None
+    cycle: int | None
+    step: NodeStep
+
+
+def run_on_grid(node: GatewayNode, frames: Iterable[tuple[float, can.Message]], *,
+                start_s: float | None = None, end_s: float | None = None,
+                stop_s: float | None = None) -> Iterator[GridEvent]:
+    """Drive ``node`` open loop on timed ``frames`` (receive time s, message), lazily.
+
+    The node's cycles run on its grid, ``start_s + index * node.period_s`` (``start_s``
+    defaults to the first frame's time), up to ``end_s`` (default: the newest frame's
+    time). A frame received at or before a cycle's time counts for that cycle, as the
+    service's pre-cycle drain does. At ``stop_s`` the graceful stop begins; the run then
+    ends with its final cycle. Frames are read one at a time, so a log of any length is
+    streamed; they are handed over in their given order (an older time is judged at the
+    newest the node has seen). The offline simulation and the log replay both use this.
+    """
+    pending = iter(frames)
+    nxt = next(pending, None)
+    if start_s is None:
+        if nxt is None:
+            return
+        start_s = nxt[0]
+    newest_s = -math.inf
+    index = 0
+    while True:
+        cycle_s = start_s + index * node.period_s
+        if end_s is not None and cycle_s > end_s:
+            return
+        while nxt is not None and nxt[0] <= cycle_s:
+            at_s, msg = nxt
+            newest_s = max(newest_s, at_s)
+            if stop_s is not None and stop_s <= at_s:
+                node.request_stop(stop_s)
+            yield GridEvent(msg, None, node.on_message(msg, at_s))
+            nxt = next(pending, None)
+        if end_s is None and nxt is None and cycle_s > newest_s:
+            return
+        if stop_s is not None and stop_s <= cycle_s:
+            node.request_stop(stop_s)
+        step = node.cycle(cycle_s, index)
+        yield GridEvent(None, index, step)
+        if step.final:
+            return
+        index += 1
 
 
 def _diagnostics_limits(codec: Codec) -> dict[str, float]:

@@ -27,6 +27,7 @@ LAYERS: dict[str, int] = {
     "gateway.transport": 3,
     "gateway.service": 4,
     "gateway.sim": 4,
+    "gateway.replay": 4,
     "gateway.commands": 5,
     "gateway.cli": 6,
     "lab": 7,

@@ -17,7 +17,7 @@ from gateway.sim.scenarios import SCENARIOS
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "deploy" / "gateway.toml"
 SIM_EXTRA = ("numpy", "scipy", "matplotlib")
-SUBCOMMANDS = ("check-config", "demo", "map", "run", "sim", "vehicle")
+SUBCOMMANDS = ("check-config", "demo", "map", "replay", "run", "sim", "vehicle")
 # A fresh interpreter importing the CLI and the service takes about 1 s on this machine.
 SUBPROCESS_TIMEOUT_S = 60.0
 

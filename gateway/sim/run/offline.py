@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import can
 
 from gateway.config import GatewayConfig
-from gateway.node import GatewayNode
+from gateway.node import GatewayNode, run_on_grid
 from gateway.sim.ecus.vehicle import ECU_CYCLE_STEPS, PHYSICS_DT_S, SimVehicle
 from gateway.sim.ecus.yaw_hook import YawController
 from gateway.sim.params import VehicleParams, default_vehicle_params
@@ -157,23 +157,6 @@ def run_frames(
     ends with its final cycle. ``frames`` must come in the order of their times.
     Returns (send time s, message) of every frame the node sent, in order.
     """
-    sent: list[tuple[float, can.Message]] = []
-    pending = iter(frames)
-    nxt = next(pending, None)
-    index = 0
-    while (cycle_s := start_s + index * node.period_s) <= end_s:
-        while nxt is not None and nxt[0] <= cycle_s:
-            at_s, msg = nxt
-            if stop_s is not None and stop_s <= at_s:
-                node.request_stop(stop_s)
-            step = node.on_message(msg, at_s)
-            sent.extend((step.now_s, out) for out in step.frames)
-            nxt = next(pending, None)
-        if stop_s is not None and stop_s <= cycle_s:
-            node.request_stop(stop_s)
-        step = node.cycle(cycle_s, index)
-        sent.extend((step.now_s, out) for out in step.frames)
-        if step.final:
-            break
-        index += 1
-    return sent
+    return [(event.step.now_s, msg)
+            for event in run_on_grid(node, frames, start_s=start_s, end_s=end_s, stop_s=stop_s)
+            for msg in event.step.frames]
