@@ -1,12 +1,18 @@
-"""Soak: the gateway at full load for a long run; RSS drift and missed cycles.
+"""Soak: the gateway at full load for a long run, then a barrage; RSS drift, missed cycles.
 
-``python -m benchmarks.soak --out build/soak.json [--duration-s 600]`` (``make soak``).
-Full load: the latency peer's ESP/VCU/inverter traffic with an ASR step every 10 ms, and
-2,000 frames/s of unrelated ids. RSS is sampled every few seconds; the drift is the end
-value minus the value after the warm-up (imports, caches and the allocator's arenas
-settle in the first minute). Missed cycles, late frames and the gateway's scheduling are
-defined as in ``benchmarks.bench_latency``. Writes the same JSON list as
-``python -m benchmarks``.
+``python -m benchmarks.soak --out build/soak.json [--duration-s 600] [--barrage-s 10]``
+(``make soak``). Full load: the latency peer's ESP/VCU/inverter traffic with an ASR step
+every 10 ms, and 2,000 frames/s of unrelated ids. RSS is sampled every few seconds; the
+drift is the end value minus the value after the warm-up (imports, caches and the
+allocator's arenas settle in the first minute). Missed cycles, late frames and the
+gateway's scheduling are defined as in ``benchmarks.bench_latency``.
+
+Then, on the same gateway process, the barrage (``soak_barrage_*``): a 50,000
+datagrams/s hostile flood with its own partners (:func:`lab.barrage.run_barrage`, as in
+``benchmarks.bench_flood``): the GW_InverterCommand period p99 and max outside machine
+stalls and of all periods, ``service_cpu_pct``, the flood rate reached, with the targets
+of issue 9, and how much the RSS grew under it. The gateway must still stop with exit
+code 0 after it. Writes the same JSON list as ``python -m benchmarks``.
 """
 
 from __future__ import annotations
@@ -18,7 +24,10 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from benchmarks.__main__ import format_table
+from benchmarks.bench_flood import barrage_results
 from benchmarks.result import BenchResult
+from lab.barrage import run_barrage
 from lab.service_procs import (
     cpu_seconds,
     finish,
@@ -39,16 +48,24 @@ RSS_SAMPLE_INTERVAL_S = 2.0
 MAX_WARMUP_S = 60.0  # warm-up is a fifth of the run, at most a minute
 RSS_DRIFT_TARGET_MB = 1.0
 MISSED_CYCLES_TARGET = 0.0
+DEFAULT_BARRAGE_S = 10.0  # as long as the flood benchmark's
+MIN_BARRAGE_S = 1.0  # a flood of 50k datagrams/s for a second: about 100 command periods
 
 
-def soak(duration_s: float) -> tuple[list[BenchResult], dict[str, object]]:
-    """Run the soak for ``duration_s``; the figures and the raw RSS samples."""
+def soak(duration_s: float,
+         barrage_s: float = DEFAULT_BARRAGE_S) -> tuple[list[BenchResult], dict[str, object]]:
+    """Run the soak for ``duration_s``, then the barrage for ``barrage_s``.
+
+    Returns the figures and the raw RSS samples of the soak phase.
+    """
     bus = loopback_bus()
     warmup_s = min(MAX_WARMUP_S, duration_s / 5.0)
-    probe = StallProbe()
     rss: list[tuple[float, float]] = []
-    try:
-        with gateway_on(bus) as gw:
+    with gateway_on(bus) as gw:
+        # The soak's probe runs at default priority, as in the latency benchmark; the
+        # barrage brings its own, above the flood's load.
+        probe = StallProbe()
+        try:
             load = start_load(bus, duration_s + 30)
             try:
                 start = time.monotonic()
@@ -67,9 +84,12 @@ def soak(duration_s: float) -> tuple[list[BenchResult], dict[str, object]]:
             finally:
                 load.terminate()
                 load.communicate(timeout=10)
-            code = gw.stop()
-    finally:
-        stalls = probe.stop()
+        finally:
+            stalls = probe.stop()
+        rss_before_barrage = rss_mb(gw.pid)
+        barrage = run_barrage(gw.pid, bus, barrage_s)
+        rss_growth = rss_mb(gw.pid) - rss_before_barrage
+        code = gw.stop()
     if code != 0:
         msg = f"gateway exited {code} after SIGTERM"
         raise RuntimeError(msg)
@@ -98,6 +118,8 @@ def soak(duration_s: float) -> tuple[list[BenchResult], dict[str, object]]:
         BenchResult("soak_service_cpu_pct", cpu_pct, "% of one core", None, "lower"),
         BenchResult("soak_latency_p99_ms", percentile(lat, 0.99), "ms", None, "lower"),
         BenchResult("soak_duration_s", elapsed, "s", None, "higher"),
+        *barrage_results("soak_barrage", barrage),
+        BenchResult("soak_barrage_rss_growth_mb", rss_growth, "MiB", None, "lower"),
     ]
     raw: dict[str, object] = {"rss_samples": rss, "warmup_s": warmup_s,
                               "max_feedback_gap_ms": result["max_feedback_gap_ms"],
@@ -109,14 +131,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the soak, print the figures, write the JSON list."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.soak")
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--duration-s", type=float, default=DEFAULT_DURATION_S)
+    parser.add_argument("--duration-s", type=float, default=DEFAULT_DURATION_S,
+                        help="the soak phase (s)")
+    parser.add_argument("--barrage-s", type=float, default=DEFAULT_BARRAGE_S,
+                        help="the hostile flood after it (s)")
     args = parser.parse_args(argv)
     if args.duration_s < MIN_DURATION_S:
         parser.error(f"--duration-s must be at least {MIN_DURATION_S:g}")
-    results, raw = soak(args.duration_s)
-    for r in results:
-        status = "-" if r.target is None else ("PASS" if r.meets_target() else "MISS")
-        print(f"{r.name:24s} {r.value:10.3f} {r.unit:14s} {status}")
+    if args.barrage_s < MIN_BARRAGE_S:
+        parser.error(f"--barrage-s must be at least {MIN_BARRAGE_S:g}")
+    results, raw = soak(args.duration_s, args.barrage_s)
+    print(format_table(results))
     samples = raw["rss_samples"]
     assert isinstance(samples, list)
     print(f"RSS samples: {len(samples)}, warm-up {raw['warmup_s']} s")

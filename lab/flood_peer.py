@@ -8,9 +8,11 @@ command times (monotonic s) and alive counters, the datagrams its socket dropped
 the kernel filter these include the flood it filtered out), the frames it sent.
 
 ``python -m lab.flood_peer flood --channel G --port P --rate-dps 50000
---duration-s 8`` sends hostile datagrams at the given rate, in bursts every millisecond,
-for the given time (so at most rate x duration datagrams), and prints how many it sent.
-Both sockets are confined to ``lo`` exactly as the udp_loopback bus confines its own.
+--duration-s 8`` sends hostile datagrams at the given rate, in bursts every millisecond
+(one ``sendmmsg`` call each, see :class:`BatchSender`), for the given time (so at most
+rate x duration datagrams), and prints how many it sent, how many it could not send in
+time, and its CPU time. Both sockets are confined to ``lo`` exactly as the udp_loopback
+bus confines its own.
 """
 
 from __future__ import annotations
@@ -18,10 +20,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import ctypes.util
 import json
 import math
 import os
 import random
+import resource
 import signal
 import socket
 import struct
@@ -51,6 +55,8 @@ from gateway.wire.frames import (
 
 PERIOD_S = 0.010  # the DBC cycle time of every frame the partners send
 TICK_S = 0.001  # the flood's burst interval
+# After a delay the flood sends at most this many ticks' worth at once (then drops the rest).
+CATCH_UP_TICKS = 2
 # Linux: SO_RXQ_OVFL (asm-generic/socket.h) reports the datagrams the socket dropped,
 # SO_RCVBUFFORCE lets root go beyond rmem_max. The recorder must not lose commands to its
 # own full buffer while the flood passes through it too.
@@ -125,10 +131,76 @@ def hostile_datagrams(n: int, seed: int = 9) -> list[bytes]:
     return [d for d in out if len(d) <= MAX_DATAGRAM_BYTES]
 
 
+class BatchSender:
+    """Sends datagrams from a fixed ring in batches, one ``sendmmsg`` call per batch.
+
+    ``sendto`` costs one system call per datagram, and on a 2-core machine that shares a
+    core with the gateway the flood then falls short of its rate (about 40k of 50k
+    datagrams/s); one call per millisecond's batch about halves the sender's cost per
+    datagram. The socket is connected to the group, so no message carries an address.
+    """
+
+    def __init__(self, sock: socket.socket, datagrams: list[bytes], max_batch: int) -> None:
+        self._libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        self._libc.sendmmsg.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_uint,
+                                        ctypes.c_int]
+        self._sock = sock
+        self._count = len(datagrams)
+        # The ring plus its first max_batch entries again: a batch never wraps around.
+        ring = datagrams + datagrams[:max_batch]
+        self._buffers = [ctypes.create_string_buffer(d, len(d)) for d in datagrams]
+        self._iovs = (_IoVec * len(datagrams))(*[
+            _IoVec(ctypes.addressof(b), len(d)) for b, d in zip(self._buffers, datagrams,
+                                                                 strict=True)])
+        self._headers = (_MMsgHdr * len(ring))()
+        for i in range(len(ring)):
+            self._headers[i].hdr.iov = ctypes.addressof(self._iovs[i % self._count])
+            self._headers[i].hdr.iovlen = 1
+        self._max_batch = max_batch
+        self.next = 0  # the ring index of the next datagram
+
+    def send(self, n: int) -> tuple[int, int]:
+        """Send the next ``n`` datagrams of the ring; (sent, refused by the kernel)."""
+        sent = refused = 0
+        while n > 0:
+            batch = min(n, self._max_batch)
+            at = ctypes.addressof(self._headers) + self.next * ctypes.sizeof(_MMsgHdr)
+            done = self._libc.sendmmsg(self._sock.fileno(), at, batch, 0)
+            if done <= 0:
+                done = batch  # a full buffer: these are lost, as on a bus
+                refused += batch
+            else:
+                sent += done
+            self.next = (self.next + done) % self._count
+            n -= done
+        return sent, refused
+
+
+class _IoVec(ctypes.Structure):
+    _fields_ = [("base", ctypes.c_void_p), ("len", ctypes.c_size_t)]
+
+
+class _MsgHdr(ctypes.Structure):
+    _fields_ = [("name", ctypes.c_void_p), ("namelen", ctypes.c_uint32),
+                ("iov", ctypes.c_void_p), ("iovlen", ctypes.c_size_t),
+                ("control", ctypes.c_void_p), ("controllen", ctypes.c_size_t),
+                ("flags", ctypes.c_int)]
+
+
+class _MMsgHdr(ctypes.Structure):
+    _fields_ = [("hdr", _MsgHdr), ("len", ctypes.c_uint)]
+
+
 def flood(group: str, port: int, rate_dps: float, duration_s: float) -> dict[str, Any]:
-    """Send hostile datagrams at ``rate_dps`` for ``duration_s``; what was sent."""
+    """Send hostile datagrams at ``rate_dps`` for ``duration_s``; what was sent.
+
+    ``sent`` counts the datagrams the kernel took, ``send_errors`` those it refused,
+    ``forfeited`` those it did not send because it was not run in time (beyond the
+    catch-up), ``cpu_s`` the process's CPU time (s).
+    """
     datagrams = hostile_datagrams(HOSTILE_VARIANTS)
     sock = _confined_sender()
+    sock.connect((group, port))
     # A larger share of the CPU than the machine's other work (the rate is the point), but
     # no real-time policy: it must not starve anything while it cannot keep up.
     with contextlib.suppress(PermissionError):
@@ -136,32 +208,36 @@ def flood(group: str, port: int, rate_dps: float, duration_s: float) -> dict[str
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     per_tick = rate_dps * TICK_S
+    sender = BatchSender(sock, datagrams, max(1, math.ceil(CATCH_UP_TICKS * per_tick)))
     sent = errors = 0
-    owed = 0.0
+    owed = forfeited = 0.0
     start = time.monotonic()
     k = 0
-    dest = (group, port)
     print("ready", flush=True)
     while not stop.is_set():
         now = time.monotonic()
         if now - start >= duration_s:
             break
-        # Catch up after a stall at no more than two ticks' worth: the rate is a rate.
         due = start + k * TICK_S
         if now < due:
             time.sleep(due - now)
         k += 1
-        owed = min(owed + per_tick, 2 * per_tick)
-        while owed >= 1.0:
-            owed -= 1.0
-            try:
-                sock.sendto(datagrams[sent % len(datagrams)], dest)
-            except OSError:
-                errors += 1  # a full socket buffer: the datagram is lost, as on a bus
-            sent += 1
+        # Catch up after a delay, but by a few ticks' worth at most: the rate is a rate.
+        owed += per_tick
+        cap = CATCH_UP_TICKS * per_tick
+        if owed > cap:
+            forfeited += owed - cap
+            owed = cap
+        whole = int(owed)
+        owed -= whole
+        done, refused = sender.send(whole)
+        sent += done
+        errors += refused
     elapsed = time.monotonic() - start
     sock.close()
-    return {"sent": sent, "send_errors": errors, "seconds": elapsed}
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return {"sent": sent, "send_errors": errors, "seconds": elapsed,
+            "forfeited": round(forfeited), "cpu_s": usage.ru_utime + usage.ru_stime}
 
 
 # python-can's pack_message writes a map whose first key is "timestamp" (a float64) and

@@ -332,3 +332,14 @@ def near_stall(t: float, stalls: list[tuple[float, float]]) -> bool:
 def unexplained(slot_times: list[float], stalls: list[tuple[float, float]]) -> int:
     """Missed cycles that no machine stall explains (benchmark figures, never a test)."""
     return sum(1 for t in slot_times if not near_stall(t, stalls))
+
+
+def machine_steal_s() -> float:
+    """CPU time the hypervisor took from this machine's CPUs since boot, all CPUs (s).
+
+    The ``steal`` column of /proc/stat's ``cpu`` line: time a virtual CPU wanted to run
+    and the host ran something else. It comes in slices too short for the stall probe,
+    and slows every process of a benchmark alike.
+    """
+    fields = Path("/proc/stat").read_text(encoding="ascii").splitlines()[0].split()
+    return int(fields[8]) / CLOCK_TICKS_PER_S

@@ -17,9 +17,11 @@ Tasks:
   from this loop, a stalled loop stops the pings and systemd restarts the service.
 
 The cycle has priority over what arrives. The reader callback reads for at most 1 ms per
-wake-up; received frames wait in a bounded queue; the ``rx`` task works through it for at
-most 1 ms and then yields, at once when the cycle's deadline has come; before each cycle
-the cyclic task applies the frames queued until then for at most 1 ms. A flood therefore
+wake-up, and for at most 30 % of the time (``bus_supervisor.READ_SHARE``: a flood leaves
+the process idle time, and the socket drops what it cannot hold); received frames wait
+in a bounded queue; the ``rx`` task works through it for at most 1 ms and then yields,
+at once when the cycle's deadline has come; before each cycle the cyclic task applies
+the frames queued until then for at most 1 ms. A flood therefore
 delays a cycle by a few milliseconds at most, never by the flood's length, and what does
 not fit is dropped (oldest first, counted).
 

@@ -52,6 +52,16 @@ MAX_FRAMES_PER_WAKEUP = 32
 # bus skips unwanted datagrams inside it), so the count alone does not bound the time the
 # cyclic task waits behind the reader. 1 ms of a 10 ms cycle.
 READ_BUDGET_PER_WAKEUP_S = 0.001
+# ... and for at most this share of the time, averaged, with this much in one go. A flood
+# would otherwise have the reader take every moment the cycle leaves, and a real-time
+# process that never sleeps starves the kernel's per-CPU work on its CPU (softirqs,
+# workqueues) until the kernel preempts it for tens of ms to catch up: at 50k datagrams/s
+# that gave 20-55 ms gaps in the 10 ms cycle. Beyond the share the descriptor is left
+# unwatched until the share has built up again; the socket buffer holds what arrives
+# meanwhile and the kernel drops what it cannot hold. The four partners' 400 frames/s take
+# about 1 % of the time; 3 ms is the backlog of a 100 ms stall many times over.
+READ_SHARE = 0.3
+READ_SHARE_BURST_S = 0.003
 # linux/can/error.h: an error frame is CAN_ERR_DLC bytes long, its identifier (in the
 # 11-bit format, never CAN_EFF_FLAG) carries the error classes, its data the details.
 CAN_ERR_DLC = 8
@@ -280,6 +290,9 @@ class SupervisedNotifier(can.Notifier):
     ``clock`` time, in order, and stops early when a listener stopped this notifier (a
     bus-off frame takes the bus down). What is left stays readable for the next wake-up.
     It does not stop for a due cycle: the cycle needs what arrived before its deadline.
+    Reading takes at most :data:`READ_SHARE` of the time (a token bucket of
+    :data:`READ_SHARE_BURST_S`): once it has used its share, the descriptor is unwatched
+    until the share is back (counted in :attr:`read_pauses`).
 
     Nothing raises into the event loop: any exception of ``recv`` is a receive failure
     (the listeners' ``on_error``), and an exception of a listener drops that frame only
@@ -292,10 +305,51 @@ class SupervisedNotifier(can.Notifier):
                  clock: Callable[[], float] = time.monotonic) -> None:
         self._clock = clock
         self.listener_errors = 0
+        #: How often reading used up its share and the descriptor was left unwatched.
+        self.read_pauses = 0
+        self._credit_s = READ_SHARE_BURST_S
+        self._credit_at_s = clock()
+        self._resume: asyncio.TimerHandle | None = None
         super().__init__(bus, listeners, timeout=timeout, loop=loop)
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop as upstream does; a pending return to reading is cancelled."""
+        if self._resume is not None:
+            self._resume.cancel()
+            self._resume = None
+        super().stop(timeout)
 
     def _on_message_available(self, bus: can.BusABC) -> None:
         start_s = self._clock()
+        self._credit_s = min(READ_SHARE_BURST_S,
+                             self._credit_s + (start_s - self._credit_at_s) * READ_SHARE)
+        self._credit_at_s = start_s
+        try:
+            self._read_batch(bus, start_s)
+        finally:
+            self._credit_s -= self._clock() - start_s
+            if self._credit_s < 0.0 and not self.stopped:
+                self._pause(bus)
+
+    def _pause(self, bus: can.BusABC) -> None:
+        """Unwatch the descriptor until reading has its share again."""
+        loop = self._loop
+        if loop is None:
+            return
+        with contextlib.suppress(Exception):  # a bus that failed has no descriptor
+            if loop.remove_reader(bus.fileno()):
+                self.read_pauses += 1
+                self._resume = loop.call_later(-self._credit_s / READ_SHARE,
+                                               self._resume_reading, bus)
+
+    def _resume_reading(self, bus: can.BusABC) -> None:
+        self._resume = None
+        if self.stopped or self._loop is None:
+            return
+        with contextlib.suppress(Exception):  # the bus went down meanwhile: nothing to watch
+            self._loop.add_reader(bus.fileno(), self._on_message_available, bus)
+
+    def _read_batch(self, bus: can.BusABC, start_s: float) -> None:
         try:
             for _ in range(MAX_FRAMES_PER_WAKEUP):
                 msg = bus.recv(0)

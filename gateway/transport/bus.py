@@ -1,7 +1,8 @@
 """Open the configured CAN bus: one factory for the service, the simulation and the tools.
 
 ``socketcan`` gets kernel acceptance filters (the kernel drops every other identifier before
-Python sees it); ``virtual`` and ``udp_loopback`` apply the same filters in software.
+Python sees it); ``udp_loopback`` too, through a socket filter on its datagrams (and in
+software for what that filter cannot read); ``virtual`` applies them in software.
 """
 
 from __future__ import annotations
@@ -86,7 +87,7 @@ def open_bus(cfg: CanConfig, *, receive_ids: Collection[int] | None = None) -> c
     try:
         if cfg.interface == "udp_loopback":
             return UdpLoopbackBus(channel=cfg.channel, port=cfg.port, can_filters=filters,
-                                  receive_own_messages=False)
+                                  receive_own_messages=False, kernel_filter=True)
         if cfg.interface == "virtual":
             return can.Bus(interface="virtual", channel=cfg.channel, can_filters=filters,
                            receive_own_messages=False, ignore_config=True)

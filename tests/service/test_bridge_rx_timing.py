@@ -160,8 +160,12 @@ def test_a_flood_cannot_delay_the_cyclic_send_beyond_the_budget() -> None:
                        + bridge_mod.PRE_TICK_RX_BUDGET_S + 3 * (RECV_COST_S + DECODE_COST_S))
             assert max(gaps) <= bound_s, max(gaps)
             assert len(times) >= 38
-            assert rig.bridge.counters.rx_dropped > 0  # the flood was more than the budget
-            assert rig.events(ev.RX_OVERFLOW)
+            # The flood was more than the budget: the reader used up its share of the time
+            # (the socket holds the rest), or the queue overflowed (oldest dropped, logged).
+            notifier = rig.bridge.supervisor._notifier
+            assert notifier is not None
+            assert notifier.read_pauses > 0 or (rig.bridge.counters.rx_dropped > 0
+                                                and rig.events(ev.RX_OVERFLOW))
 
     run(clock, main())
 
