@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 import uuid
 from collections.abc import Callable
 from pathlib import Path
@@ -14,21 +13,13 @@ from gateway.config import CanConfig
 from gateway.transport.bus import BusOpenError, acceptance_filters, open_bus
 from gateway.transport.udp_loopback import UdpLoopbackBus
 from lab.service_procs import random_group, random_port
+from tests.transport.receive import recv_ids
 
 
 def _msg(arbitration_id: int) -> can.Message:
     return can.Message(arbitration_id=arbitration_id, data=b"\x01\x02", is_extended_id=False)
 
 
-def _recv_ids(bus: can.BusABC, timeout_s: float) -> list[int]:
-    ids = []
-    deadline = time.monotonic() + timeout_s
-    while (left := deadline - time.monotonic()) > 0:
-        msg = bus.recv(timeout=left)
-        if msg is None:
-            break
-        ids.append(msg.arbitration_id)
-    return ids
 
 
 def _virtual() -> CanConfig:
@@ -45,8 +36,8 @@ def test_virtual_bus_opened_twice_exchanges_frames_both_ways() -> None:
     with open_bus(cfg) as a, open_bus(cfg) as b:
         a.send(_msg(0x100))
         b.send(_msg(0x200))
-        assert _recv_ids(b, 0.2) == [0x100]
-        assert _recv_ids(a, 0.2) == [0x200]
+        assert recv_ids(b, 0.2) == [0x100]
+        assert recv_ids(a, 0.2) == [0x200]
 
 
 @pytest.mark.parametrize("make_cfg", [_virtual, _loopback], ids=["virtual", "udp_loopback"])
@@ -56,7 +47,7 @@ def test_receive_ids_drop_every_other_identifier(make_cfg: Callable[[], CanConfi
     with open_bus(cfg) as tx, open_bus(cfg, receive_ids={0x100, 0x321}) as rx:
         for arbitration_id in (0x0FF, 0x100, 0x101, 0x321, 0x7FF, 0x100):
             tx.send(_msg(arbitration_id))
-        assert _recv_ids(rx, 0.5) == [0x100, 0x321, 0x100]
+        assert recv_ids(rx, 0.5) == [0x100, 0x321, 0x100]
 
 
 def test_udp_loopback_is_built_from_the_config() -> None:
@@ -102,5 +93,5 @@ def test_socketcan_on_vcan_filters_in_the_kernel() -> None:
     with open_bus(cfg) as tx, open_bus(cfg, receive_ids={0x123}) as rx:
         for arbitration_id in (0x122, 0x123, 0x124):
             tx.send(_msg(arbitration_id))
-        assert _recv_ids(rx, 0.5) == [0x123]
+        assert recv_ids(rx, 0.5) == [0x123]
 

@@ -22,6 +22,7 @@ from gateway.transport.udp_loopback import (
     parse_group,
 )
 from lab.service_procs import random_group, random_port
+from tests.transport.receive import recv_ids
 from tests.transport.udp_pair import A_ID, B_ID
 from tests.transport.udp_peer import frame_payload
 
@@ -56,15 +57,6 @@ def _msg(arbitration_id: int, data: bytes, *, fd: bool = False) -> can.Message:
     return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False, is_fd=fd)
 
 
-def _recv_ids(bus: can.BusABC, timeout_s: float) -> list[int]:
-    ids = []
-    deadline = time.monotonic() + timeout_s
-    while (left := deadline - time.monotonic()) > 0:
-        msg = bus.recv(timeout=left)
-        if msg is None:
-            break
-        ids.append(msg.arbitration_id)
-    return ids
 
 
 def _tx_packets() -> dict[str, int]:
@@ -209,7 +201,7 @@ def test_can_filters_drop_unwanted_ids(endpoint: tuple[str, int]) -> None:
             UdpLoopbackBus(channel=group, port=port, can_filters=only_0x100) as rx:
         for arbitration_id in (0x101, 0x100, 0x200, 0x100):
             tx.send(_msg(arbitration_id, b"\x00"))
-        assert _recv_ids(rx, 0.5) == [0x100, 0x100]
+        assert recv_ids(rx, 0.5) == [0x100, 0x100]
 
 
 def test_buses_on_other_groups_or_ports_do_not_hear_each_other(
@@ -224,7 +216,7 @@ def test_buses_on_other_groups_or_ports_do_not_hear_each_other(
         other_group_tx.send(_msg(0x1, b""))
         other_port_tx.send(_msg(0x2, b""))
         tx.send(_msg(0x3, b""))
-        assert _recv_ids(rx, 0.5) == [0x3]
+        assert recv_ids(rx, 0.5) == [0x3]
 
 
 def test_fd_frames(endpoint: tuple[str, int]) -> None:
