@@ -794,6 +794,13 @@ class Receiver:
     messages are sequence-checked. The rolling counter of an unprotected message
     (GW_Diagnostics) is reported in ``Decoded.counter`` for loggers, and gaps in it
     are not errors.
+
+    The step is taken from the last *accepted* frame. A frame out of sequence does not
+    move that reference: a replayed capture with a valid CRC would otherwise make the
+    sender's next genuine frame look out of sequence, and the capture's following frame
+    look like the sender. The receiver takes up a new sequence (a sender that restarted
+    or lost more frames than the step allows) when two frames out of sequence with the
+    old one are in sequence with each other: the second of them is accepted.
     """
 
     def __init__(self, codec: Codec, max_delta_counter: int = 2) -> None:
@@ -803,7 +810,9 @@ class Receiver:
             raise ValueError(msg)
         self._codec = codec
         self._max_delta = max_delta_counter
-        self._last: dict[int, int] = {}
+        self._last: dict[int, int] = {}  # CAN id -> counter of the last accepted frame
+        # CAN id -> counter of the last frame out of sequence with the accepted ones
+        self._stray: dict[int, int] = {}
 
     def receive(self, msg: can.Message) -> DecodeResult:
         """Check and decode one received frame; never raises."""
@@ -812,24 +821,39 @@ class Receiver:
             return checked
         spec, _, counter = checked
         if counter is not None:
-            last = self._last.get(spec.frame_id)
-            self._last[spec.frame_id] = counter  # passed the CRC: this frame is genuine
+            frame_id = spec.frame_id
+            last = self._last.get(frame_id)
             if last is not None:
                 delta = e2e.counter_delta(counter, last)
-                if delta == 0:
-                    return DecodeError(spec.name, spec.frame_id, DecodeErrorKind.REPEATED,
+                strays = frame_id in self._stray
+                if delta == 0 and not strays:
+                    return DecodeError(spec.name, frame_id, DecodeErrorKind.REPEATED,
                                        f"counter {counter} again", msg.timestamp,
                                        spec.counter_signal)
-                if delta > self._max_delta:
-                    detail = (f"counter {counter} after {last}: step {delta} > "
-                              f"{self._max_delta} ({delta - 1} frames lost or out of order)")
-                    return DecodeError(spec.name, spec.frame_id, DecodeErrorKind.COUNTER,
+                # After frames out of sequence, the last accepted counter once more is
+                # out of sequence too (a counter that went round), not a repetition.
+                if ((delta == 0 or delta > self._max_delta)
+                        and not self._continues_stray(frame_id, counter)):
+                    self._stray[frame_id] = counter
+                    detail = (f"counter {counter} after {last}: step {delta or 16} > "
+                              f"{self._max_delta} ({(delta or 16) - 1} frames lost or "
+                              "out of order)")
+                    return DecodeError(spec.name, frame_id, DecodeErrorKind.COUNTER,
                                        detail, msg.timestamp, spec.counter_signal)
+            self._last[frame_id] = counter
+            self._stray.pop(frame_id, None)
         return self._codec._decode_checked(checked, msg.timestamp)
+
+    def _continues_stray(self, frame_id: int, counter: int) -> bool:
+        """Tell whether ``counter`` follows the last frame out of sequence within the step."""
+        stray = self._stray.get(frame_id)
+        return stray is not None and 1 <= e2e.counter_delta(counter, stray) <= self._max_delta
 
     def reset(self, frame_id: int | None = None) -> None:
         """Forget the counter history of one message (by CAN id), or of all of them."""
         if frame_id is None:
             self._last.clear()
+            self._stray.clear()
         else:
             self._last.pop(frame_id, None)
+            self._stray.pop(frame_id, None)

@@ -228,6 +228,9 @@ class Run:
 @example(request="asr", attacks=[("replay", 0, 0), ("replay", 0, 0), ("replay", 0, 0),
                                  ("remote", 30, 20852), ("replay", 24, 219643124),
                                  ("replay", 9, 0), ("remote", 18, 593), ("remote", 27, 1127)])
+# A replay with a wrong counter made the sender's next frame a counter error, and the
+# capture's following frame then passed as the sender (Receiver kept the wrong counter).
+@example(request="asr", attacks=[("replay", 39, 1), ("replay", 40, 6)])
 @example(request="slow", attacks=[("replay", 15, 4100), ("replay", 23, 0), ("replay", 29, 0),
                                   ("replay", 34, 0), ("replay", 50, 0), ("replay", 54, 0),
                                   ("burst", 39, 0)])

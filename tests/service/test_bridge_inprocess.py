@@ -529,11 +529,13 @@ def test_a_lost_vcu_ramps_the_driver_demand_to_zero() -> None:
     run(clock, main())
 
 
-@pytest.mark.parametrize(("inject", "kind"), [(Inject.BAD_CRC, "CRC"),
-                                              (Inject.BAD_COUNTER, "COUNTER"),
-                                              (Inject.BAD_DLC, "DLC")])
+# A counter that jumps by 5 lands within the step of the last accepted frame once in ten
+# frames (Receiver): that frame is in sequence and taken, so a tenth fewer are errors.
+@pytest.mark.parametrize(("inject", "kind", "bad_share"), [(Inject.BAD_CRC, "CRC", 1.0),
+                                                           (Inject.BAD_COUNTER, "COUNTER", 0.9),
+                                                           (Inject.BAD_DLC, "DLC", 1.0)])
 def test_e2e_errors_are_rejected_counted_rate_limited_then_the_sender_is_lost(
-        inject: Inject, kind: str) -> None:
+        inject: Inject, kind: str, bad_share: float) -> None:
     """CRC, counter and DLC errors on ASR: rx.rejected (once a second, with the count held
     back), counted in GW_Diagnostics, and beyond the error bound the ESP is lost."""
     clock = VirtualClock()
@@ -551,10 +553,10 @@ def test_e2e_errors_are_rejected_counted_rate_limited_then_the_sender_is_lost(
             rejected = [e for e in rig.events(ev.RX_REJECTED)
                         if e.get("kind") == kind and e.get("frame") == "ASR"]
             assert 2 <= len(rejected) <= 3  # ~120 bad frames, one line per second
-            assert rejected[-1]["suppressed"] > 90
+            assert rejected[-1]["suppressed"] > 90 * bad_share
             diag = rig.sent(GatewayDiagnostics)[-1][1]
             assert diag.faults.esp_request_lost
-            assert diag.rx_error_count >= errors_before + 100
+            assert diag.rx_error_count >= errors_before + 100 * bad_share
 
     run(clock, main())
 

@@ -226,6 +226,45 @@ def test_counter_jump_is_rejected_then_resynchronised() -> None:
     assert decoded_of(rx.receive(asr_at(4))).counter == 4
 
 
+def test_a_frame_out_of_sequence_does_not_move_the_reference() -> None:
+    """A replayed capture with a wrong counter does not make the sender's next frame an
+    error, nor the capture's following frame the sender (found by tests/fuzz)."""
+    rx = Receiver(CODEC, max_delta_counter=2)
+    decoded_of(rx.receive(asr_at(13)))
+    assert error_of(rx.receive(asr_at(2))).kind is DecodeErrorKind.COUNTER  # the replay
+    assert decoded_of(rx.receive(asr_at(14))).counter == 14  # the sender, in sequence
+    assert decoded_of(rx.receive(asr_at(15))).counter == 15
+
+
+def test_two_frames_in_sequence_with_each_other_take_up_a_new_sequence() -> None:
+    """A sender that restarted: its first frame is an error, its second is accepted."""
+    rx = Receiver(CODEC, max_delta_counter=2)
+    decoded_of(rx.receive(asr_at(0)))
+    assert error_of(rx.receive(asr_at(8))).kind is DecodeErrorKind.COUNTER
+    assert error_of(rx.receive(asr_at(12))).kind is DecodeErrorKind.COUNTER  # not after 8
+    assert decoded_of(rx.receive(asr_at(13))).counter == 13  # after 12: taken up
+    assert decoded_of(rx.receive(asr_at(14))).counter == 14
+
+
+def test_a_counter_that_jumps_is_judged_against_the_last_accepted_one() -> None:
+    """A sender whose counter jumps by 5: each frame is a COUNTER error (never REPEATED,
+    also when it comes round to the accepted counter) unless it lands within the step of
+    the last accepted frame; then it is in sequence and taken."""
+    rx = Receiver(CODEC, max_delta_counter=2)
+    decoded_of(rx.receive(asr_at(3)))
+    last, taken, kinds = 3, [], set()
+    for k in range(1, 33):
+        counter = (3 + 5 * k) % 16
+        result = rx.receive(asr_at(counter))
+        if 1 <= (counter - last) % 16 <= 2:
+            last = decoded_of(result).counter
+            taken.append(counter)
+        else:
+            kinds.add(error_of(result).kind)
+    assert kinds == {DecodeErrorKind.COUNTER}
+    assert taken == [5, 7, 9]  # every tenth frame lands two steps after the last one taken
+
+
 def test_one_lost_frame_is_accepted() -> None:
     """A step of 2 (one frame lost) is within max delta 2."""
     rx = Receiver(CODEC)
