@@ -75,6 +75,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--config", type=Path, default=None,
                    help="gateway configuration file (default: built-in defaults)")
     p.add_argument("--no-plots", action="store_true", help="write no PNG files")
+    p.add_argument("--direction", choices=("left", "right", "both"), default=None,
+                   help="swd: the first steer to the left, to the right, or both runs, each "
+                        "in its own sub-folder of --out (default both, as FMVSS 126 runs)")
     add_scenario_options(p)
     p.set_defaults(func=run)
 
@@ -97,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
         options_from_args,
         resolve_swd_a,
     )
+    from gateway.sim.scenarios.swd import for_direction  # noqa: PLC0415
 
     try:
         cfg = load_gateway_config(args.config)
@@ -109,6 +113,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         options = options_from_args(args)
         options = resolve_swd_a(scenario.name, options, params, cfg, report=print)
+        direction = getattr(args, "direction", None)
+        if scenario.name == "swd" and direction in (None, "both"):
+            # Both directions, A found once; the worse exit status of the two counts.
+            return max(run(argparse.Namespace(**{**vars(args), "direction": d,
+                                                 "out": out_dir / d,
+                                                 "a_deg": options.swa_a_deg}))
+                       for d in ("left", "right"))
+        scenario = for_direction(scenario, direction)
         setup = scenario.setup(options, params)
     except ScenarioError as exc:
         print(f"asr-gateway sim {args.scenario}: {exc}", file=sys.stderr)

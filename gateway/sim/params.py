@@ -59,10 +59,19 @@ class ChassisParams(_Frozen):
     track_rear_m: Positive
     cg_height_m: Positive
     yaw_inertia_kg_m2: Positive
-    # Share of the lateral load transfer the front axle carries (its roll-stiffness share).
-    front_roll_stiffness_share: Fraction
-    # Body pitch/roll settle with this time constant; load transfer lags the forces by it.
+    # Body pitch settles with this time constant; the longitudinal load transfer lags the
+    # tyre forces by it (the lateral one follows the roll degree of freedom).
     load_transfer_lag_s: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)]
+    # Roll: the body rolls about the axis through the roll centres; each axle's springs
+    # and anti-roll bar (stiffness) and dampers carry the roll moment to its wheels.
+    roll_stiffness_front_nm_per_rad: Positive
+    roll_stiffness_rear_nm_per_rad: Positive
+    roll_damping_front_nms_per_rad: NonNegative
+    roll_damping_rear_nms_per_rad: NonNegative
+    roll_centre_height_front_m: NonNegative
+    roll_centre_height_rear_m: NonNegative
+    # About the longitudinal axis through the CG; the model adds m h'^2 for the roll axis.
+    roll_inertia_kg_m2: Positive
 
     @model_validator(mode="after")
     def _geometry(self) -> Self:
@@ -75,7 +84,51 @@ class ChassisParams(_Frozen):
         if self.mass_kg < self.kerb_mass_kg:
             msg = f"mass_kg ({self.mass_kg}) must not be below kerb_mass_kg ({self.kerb_mass_kg})"
             raise ValueError(msg)
+        for name in ("roll_centre_height_front_m", "roll_centre_height_rear_m"):
+            if getattr(self, name) >= self.cg_height_m:
+                msg = (f"{name} ({getattr(self, name)}) must lie below cg_height_m "
+                       f"({self.cg_height_m}): the body rolls about an axis under its CG")
+                raise ValueError(msg)
+        gravity_nm_per_rad = self.mass_kg * GRAVITY_MPS2 * self.roll_arm_m
+        if self.roll_stiffness_nm_per_rad <= gravity_nm_per_rad:
+            msg = (f"roll_stiffness_front_nm_per_rad + roll_stiffness_rear_nm_per_rad "
+                   f"({self.roll_stiffness_nm_per_rad:g}) must exceed m g h' "
+                   f"({gravity_nm_per_rad:.0f} N m/rad), or the body falls over")
+            raise ValueError(msg)
         return self
+
+    @property
+    def roll_axis_height_m(self) -> float:
+        """Height (m) of the roll axis under the CG, between the front and rear roll centres."""
+        hf, hr = self.roll_centre_height_front_m, self.roll_centre_height_rear_m
+        return hf + (hr - hf) * self.cg_to_front_axle_m / self.wheelbase_m
+
+    @property
+    def roll_arm_m(self) -> float:
+        """Distance h' (m) from the roll axis up to the CG: the lever of the roll moment."""
+        return self.cg_height_m - self.roll_axis_height_m
+
+    @property
+    def roll_stiffness_nm_per_rad(self) -> float:
+        """Total roll stiffness (N m/rad) of both axles."""
+        return self.roll_stiffness_front_nm_per_rad + self.roll_stiffness_rear_nm_per_rad
+
+    @property
+    def front_roll_stiffness_share(self) -> float:
+        """Share of the steady-state lateral load transfer the front axle carries (0..1).
+
+        In a steady turn the roll angle is m a_y h' / (K - m g h'); each axle transfers its
+        springs' share K_i of that roll moment plus its own lateral force times its roll
+        centre height, F_yi h_rci (F_yf = m a_y lr / L, F_yr = m a_y lf / L).
+        """
+        m, wheelbase = self.mass_kg, self.wheelbase_m
+        roll_per_ay = m * self.roll_arm_m / (self.roll_stiffness_nm_per_rad
+                                             - m * GRAVITY_MPS2 * self.roll_arm_m)
+        front = (self.roll_stiffness_front_nm_per_rad * roll_per_ay
+                 + m * self.cg_to_rear_axle_m / wheelbase * self.roll_centre_height_front_m)
+        rear = (self.roll_stiffness_rear_nm_per_rad * roll_per_ay
+                + m * self.cg_to_front_axle_m / wheelbase * self.roll_centre_height_rear_m)
+        return front / (front + rear)
 
     @property
     def cg_to_rear_axle_m(self) -> float:
@@ -111,12 +164,23 @@ class WheelParams(_Frozen):
     inertia_rear_kg_m2: Positive
 
 
+# PAC2002's p_D2: friction change per unit dfz; beyond +-1 the friction would turn
+# negative within the loads a tyre sees.
+FrictionLoadVariation = Annotated[float, Field(gt=-1.0, lt=1.0, allow_inf_nan=False)]
+
+
 class LongitudinalTyreParams(_Frozen):
-    """Pacejka (19) for the longitudinal force, D = mu * Fz."""
+    """Pacejka (19) for the longitudinal force, D = mu(Fz) * Fz.
+
+    ``friction_pdx1`` and ``friction_pdx2`` are PAC2002's p_Dx1, p_Dx2: the friction
+    falls with the load as (p_Dx1 + p_Dx2 dfz) / p_Dx1 times the road's mu.
+    """
 
     stiffness_factor_b: Positive
     shape_factor_c: Annotated[float, Field(gt=1.0, lt=2.0, allow_inf_nan=False)]
     curvature_factor_e: Annotated[float, Field(ge=-5.0, le=1.0, allow_inf_nan=False)]
+    friction_pdx1: Positive
+    friction_pdx2: FrictionLoadVariation
     relaxation_length_m: Positive
 
 
@@ -135,6 +199,10 @@ class LateralTyreParams(_Frozen):
     # Degression of the cornering stiffness with load: C(Fz) = C0 * r * (1 - e * (r - 1)),
     # r = Fz / Fz0. It is why load transfer lowers an axle's total cornering stiffness.
     load_sensitivity: Annotated[float, Field(ge=0.0, lt=0.5, allow_inf_nan=False)]
+    # PAC2002's p_Dy1, p_Dy2: the lateral friction falls with the load as
+    # (p_Dy1 + p_Dy2 dfz) / p_Dy1 times the road's mu.
+    friction_pdy1: Positive
+    friction_pdy2: FrictionLoadVariation
     relaxation_length_m: Positive
 
 
@@ -143,6 +211,8 @@ class TyreParams(_Frozen):
 
     longitudinal: LongitudinalTyreParams
     lateral: LateralTyreParams
+    # F_z0 of the friction's load dependence, dfz = (Fz - F_z0) / F_z0 (PAC2002 FNOMIN).
+    friction_nominal_load_n: Positive
     # Below this contact-point speed the low-speed damping fades in (relaxation-length
     # tyres are undamped springs at standstill).
     low_speed_limit_mps: Positive

@@ -212,47 +212,112 @@ def plot_sis(trace: Trace, setup: ScenarioSetup, criteria: Sequence[Criterion],
     return [_save(fig, out_dir / "sis.png")]
 
 
+def _swd_yaw_panel(ax: Axes, trace: Trace, instants: swd_scenario.SteerInstants | None) -> None:
+    """Yaw rate, the first peak and the one-sided FMVSS 126 limits at COS + 1 s / + 1.75 s."""
+    t = trace["t_s"]
+    r_dps = np.degrees(trace["yaw_rate_radps"])
+    ax.plot(t, r_dps, label="yaw rate (double track)")
+    ax.plot(t, np.degrees(trace["r_nom_radps"]), ":", label="nominal (21)")
+    ax.axhline(0.0, color="black", lw=0.5)
+    if instants is None:
+        return
+    t_cos = instants.cos_s
+    peak = swd_scenario.first_peak_after(t, trace["yaw_rate_radps"], instants.sign_change_s,
+                                         t_cos + 1.75, sign=instants.sign)
+    if peak is None:
+        return
+    peak_dps = math.degrees(peak)
+    t_peak = float(t[np.argmin(np.abs(r_dps - peak_dps))])
+    ax.plot([t_peak], [peak_dps], "o", color="tab:purple",
+            label=f"first peak after the sign change {peak_dps:.1f} deg/s")
+    side = 1.0 if peak_dps > 0.0 else -1.0  # the limits bound the yaw rate on this side only
+    reach = 1.3 * max(abs(peak_dps), float(np.max(np.abs(r_dps))))
+    for delay, share, color in ((1.0, swd_scenario.RATIO_1S_MAX, "tab:red"),
+                                (1.75, swd_scenario.RATIO_175S_MAX, "tab:orange")):
+        t_check = t_cos + delay
+        limit = share * peak_dps
+        ax.fill_between([t_check - 0.07, t_check + 0.07], limit, limit + side * reach,
+                        color=color, alpha=0.18, lw=0,
+                        label=f"not allowed at COS + {delay:g} s: beyond {share * 100:g} % "
+                              "of the peak, its side")
+        ax.plot([t_check - 0.07, t_check + 0.07], [limit, limit], color=color, lw=2.0)
+        if t_check <= t[-1]:
+            measured = float(np.interp(t_check, t, r_dps))
+            ax.plot([t_check], [measured], "x", color=color, ms=8, mew=2)
+            ax.annotate(f"{100.0 * measured / peak_dps:.1f} %", (t_check, measured),
+                        textcoords="offset points", xytext=(8, -side * 12), fontsize=8,
+                        color=color)
+
+
 def plot_swd(trace: Trace, setup: ScenarioSetup, criteria: Sequence[Criterion],
              out_dir: Path) -> list[Path]:
-    """Steering, yaw rate with the FMVSS 126 check points, lateral displacement, side slip."""
+    """Steering, yaw rate with the FMVSS 126 limits, evaluated displacement, side slip.
+
+    Every instant is the evaluator's (interpolated BOS and COS), the displacement is the
+    one judged (from the straight path at BOS, towards the first steer), and the
+    measured ratios and displacement are written on the figure.
+    """
     t = trace["t_s"]
-    fig, (a_swa, a_r, a_y, a_beta) = _figure(4, 11.0)
-    fig.suptitle(_title(setup, criteria, f"sine with dwell, "
+    instants = swd_scenario.steer_instants(trace) if t.size else None
+    direction = str(setup.settings.get("direction", "left"))
+    fig, (a_swa, a_r, a_y, a_beta) = _figure(4, 12.0)
+    fig.suptitle(_title(setup, criteria, f"sine with dwell, {direction} first, "
                         f"{setup.settings['amplitude_multiple']:g} A = "
                         f"{float(setup.settings['amplitude_deg']):.0f} deg"))
-    a_swa.plot(t, trace["steer_wheel_deg"])
+    a_swa.plot(t, trace["steer_wheel_deg"], label="steering wheel angle")
     a_swa.set_ylabel("steering wheel (deg)")
-    t_cos = swd_scenario.completion_of_steer_s()
-    r_dps = np.degrees(trace["yaw_rate_radps"])
-    a_r.plot(t, r_dps, label="yaw rate (double track)")
-    a_r.plot(t, np.degrees(trace["r_nom_radps"]), ":", label="nominal (21)")
-    peak = swd_scenario.first_peak_after(t, trace["yaw_rate_radps"], 0.5 / swd_scenario.
-                                         FREQUENCY_HZ, t_cos + 1.75)
-    for ax in (a_swa, a_r, a_y, a_beta):
-        ax.axvline(t_cos, color="grey", ls=":", lw=1)
-    if peak is not None:
-        peak_dps = math.degrees(peak)
-        for delay, share in ((1.0, swd_scenario.RATIO_1S_MAX),
-                             (1.75, swd_scenario.RATIO_175S_MAX)):
-            a_r.errorbar([t_cos + delay], [0.0], yerr=[[abs(peak_dps) * share],
-                         [abs(peak_dps) * share]], fmt="none", color="tab:red", capsize=5,
-                         label=f"allowed at COS + {delay:g} s" if delay == 1.0 else None)
-        a_r.axhline(peak_dps, color="tab:purple", ls="--", lw=0.8,
-                    label=f"first peak {peak_dps:.1f} deg/s")
+    _swd_yaw_panel(a_r, trace, instants)
     a_r.set_ylabel("yaw rate (deg/s)")
-    a_r.legend(loc="upper right", fontsize=8)
-    a_y.plot(t, trace["y_m"], label="lateral position")
-    a_y.axhline(swd_scenario.DISPLACEMENT_MIN_M, color="tab:red", ls="--", lw=1,
-                label=f"{swd_scenario.DISPLACEMENT_MIN_M:g} m")
-    a_y.axvline(swd_scenario.DISPLACEMENT_AT_S, color="tab:red", ls=":", lw=1,
-                label=f"BOS + {swd_scenario.DISPLACEMENT_AT_S:g} s")
+    a_r.legend(loc="best", fontsize=7)
+    if instants is not None:
+        for ax in (a_swa, a_r, a_y, a_beta):
+            ax.axvline(instants.bos_s, color="grey", ls="--", lw=0.8)
+            ax.axvline(instants.cos_s, color="grey", ls=":", lw=1)
+        a_swa.text(instants.bos_s, 0.0, " BOS", fontsize=8, va="bottom")
+        a_swa.text(instants.cos_s, 0.0, " COS", fontsize=8, va="bottom")
+        lateral = swd_scenario.lateral_displacement_m(trace, instants)
+        a_y.plot(t, lateral, label=f"lateral displacement from the path at BOS, "
+                                   f"towards the first steer ({direction})")
+        t_d = instants.bos_s + swd_scenario.DISPLACEMENT_AT_S
+        a_y.axvline(t_d, color="tab:red", ls=":", lw=1,
+                    label=f"BOS + {swd_scenario.DISPLACEMENT_AT_S:g} s")
+        a_y.axhline(swd_scenario.DISPLACEMENT_MIN_M, color="tab:red", ls="--", lw=1,
+                    label=f"at least {swd_scenario.DISPLACEMENT_MIN_M:g} m (judged from "
+                          f"{swd_scenario.DISPLACEMENT_FROM_AMPLITUDE:g} A)")
+        if t_d <= t[-1]:
+            measured = float(np.interp(t_d, t, lateral))
+            a_y.plot([t_d], [measured], "x", color="tab:red", ms=8, mew=2)
+            a_y.annotate(f"{measured:.2f} m", (t_d, measured), textcoords="offset points",
+                         xytext=(8, -12), fontsize=8, color="tab:red")
     a_y.set_ylabel("lateral displacement (m)")
-    a_y.legend(loc="upper left", fontsize=8)
-    a_beta.plot(t, np.degrees(trace["beta_rad"]), label="side slip (deg)")
-    a_beta.plot(t, trace["vx_mps"] * KPH_PER_MPS / 10, label="speed (10 km/h)")
+    a_y.legend(loc="best", fontsize=7)
+    a_beta.plot(t, np.degrees(trace["beta_rad"]), label="side slip")
+    a_beta.set_ylabel("side slip (deg)")
+    a_speed = a_beta.twinx()
+    a_speed.plot(t, trace["vx_mps"] * KPH_PER_MPS, color="tab:green", lw=0.9, label="speed")
+    a_speed.set_ylabel("speed (km/h)", color="tab:green")
     a_beta.set_xlabel("time (s)")
-    a_beta.legend(loc="upper left", fontsize=8)
+    a_beta.legend(loc="upper left", fontsize=7)
+    a_speed.legend(loc="upper right", fontsize=7)
+    summary = [f"{c.name}: {_measured_text(c)} ({_verdict(c)})" for c in criteria
+               if c.unit in ("%", "m") or c.name.startswith("wheel lift")]
+    if summary:
+        a_swa.text(0.99, 0.97, "\n".join(summary), transform=a_swa.transAxes, ha="right",
+                   va="top", fontsize=8, family="monospace",
+                   bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.85})
     return [_save(fig, out_dir / "swd.png")]
+
+
+def _measured_text(c: Criterion) -> str:
+    if c.measured is None or not math.isfinite(c.measured):
+        return "not measurable"
+    return f"{c.measured:.1f} %" if c.unit == "%" else f"{c.measured:.2f} {c.unit}"
+
+
+def _verdict(c: Criterion) -> str:
+    if c.passed is None:
+        return "reported"
+    return "pass" if c.passed else "FAIL"
 
 
 def plot_models(trace: Trace, setup: ScenarioSetup, out_dir: Path) -> Path:
@@ -260,9 +325,13 @@ def plot_models(trace: Trace, setup: ScenarioSetup, out_dir: Path) -> Path:
     t = trace["t_s"]
     fig, (a_in, a_r, a_ay) = _figure(3, 9.5)
     fig.suptitle(f"{setup.name}: double-track vs linear single-track model (paper Fig. 9-11)")
-    a_in.plot(t, trace["steer_wheel_deg"], label="steering wheel angle (deg)")
-    a_in.plot(t, trace["vx_mps"] * KPH_PER_MPS, label="speed (km/h)")
-    a_in.legend(loc="upper right", fontsize=8)
+    a_in.plot(t, trace["steer_wheel_deg"], label="steering wheel angle")
+    a_in.set_ylabel("steering wheel (deg)")
+    a_in.legend(loc="upper left", fontsize=8)
+    a_v = a_in.twinx()  # speed on its own axis: one unit per axis
+    a_v.plot(t, trace["vx_mps"] * KPH_PER_MPS, color="tab:green", lw=0.9, label="speed")
+    a_v.set_ylabel("speed (km/h)", color="tab:green")
+    a_v.legend(loc="upper right", fontsize=8)
     a_r.plot(t, np.degrees(trace["yaw_rate_radps"]), label="double track")
     a_r.plot(t, np.degrees(trace["yaw_rate_single_track_radps"]), "--", label="single track (1)")
     a_r.set_ylabel("yaw rate (deg/s)")

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from gateway.sim.models.double_track import VehicleState
+
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -88,10 +90,55 @@ COLUMNS: tuple[Column, ...] = (
     Column("yaw_rate_single_track_radps", "rad/s",
            "yaw rate of the linear single-track model (1) driven with the same delta and vx"),
     Column("ay_single_track_mps2", "m/s^2", "lateral acceleration of the single-track model"),
+    *(Column(f"fx_{w}_n", "N", f"longitudinal tyre force {_WN[w]}, wheel frame (+ forward)")
+      for w in _W),
+    *(Column(f"fy_{w}_n", "N", f"lateral tyre force {_WN[w]}, wheel frame (+ left)")
+      for w in _W),
+    *(Column(f"fz_{w}_n", "N", f"vertical tyre load {_WN[w]} (static, pitch and roll "
+             "load transfer)") for w in _W),
+    *(Column(f"slip_angle_{w}_rad", "rad", f"slip angle {_WN[w]}, eqs. (5)-(8), from the "
+             "contact-point velocity") for w in _W),
+    *(Column(f"tyre_slip_ratio_{w}", "-", f"slip ratio {_WN[w]} the tyre model evaluated "
+             "(relaxation-length state with the low-speed damping)") for w in _W),
+    *(Column(f"tyre_slip_angle_{w}_rad", "rad", f"slip angle {_WN[w]} the tyre model "
+             "evaluated (relaxation-length state with the low-speed damping)") for w in _W),
+    *(Column(f"wheel_lift_{w}", "-", f"1 = wheel {_WN[w]} lifted: its load reached 0")
+      for w in _W),
+    Column("roll_rad", "rad", "body roll angle, positive right side down (ISO 8855)"),
 )
+
+TYRE_COLUMN_NAMES: tuple[str, ...] = (
+    *(f"{q}_{w}{unit}" for q, unit in (("fx", "_n"), ("fy", "_n"), ("fz", "_n"),
+                                       ("slip_angle", "_rad"), ("tyre_slip_ratio", ""),
+                                       ("tyre_slip_angle", "_rad"), ("wheel_lift", ""))
+      for w in _W),
+    "roll_rad",
+)
+"""The columns :func:`tyre_columns` fills."""
 
 COLUMN_NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 _INDEX = {name: i for i, name in enumerate(COLUMN_NAMES)}
+
+Quad = tuple[float, float, float, float]
+
+
+def tyre_columns(state: VehicleState, tyre_slips: tuple[Quad, Quad]) -> dict[str, float]:
+    """Return the per-wheel tyre columns of a trace row: forces, loads, slips, lift; the roll.
+
+    ``state`` is the vehicle's snapshot, ``tyre_slips`` the model's
+    :attr:`~gateway.sim.models.double_track.VehicleModel.tyre_slips` of the same step.
+    """
+    ratios, angles = tyre_slips
+    row: dict[str, float] = {"roll_rad": state.roll_rad}
+    for i, w in enumerate(_W):
+        row[f"fx_{w}_n"] = state.fx_n[i]
+        row[f"fy_{w}_n"] = state.fy_n[i]
+        row[f"fz_{w}_n"] = state.fz_n[i]
+        row[f"slip_angle_{w}_rad"] = state.slip_angle_rad[i]
+        row[f"tyre_slip_ratio_{w}"] = ratios[i]
+        row[f"tyre_slip_angle_{w}_rad"] = angles[i]
+        row[f"wheel_lift_{w}"] = 1.0 if state.wheel_lift[i] else 0.0
+    return row
 
 
 class TraceError(ValueError):

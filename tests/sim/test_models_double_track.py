@@ -19,7 +19,8 @@ from gateway.sim.models.steering import road_wheel_angle_rad
 from gateway.sim.models.tyre import (
     combined_forces,
     elastic_slip_limit,
-    load_scaled_stiffness,
+    friction_load_factor,
+    lateral_stiffness_factor,
     peak_argument,
     slip_ratio_from_kappa,
 )
@@ -38,6 +39,24 @@ SP = SingleTrackParams.from_vehicle(P)
 DT = 0.001
 V80 = 80.0 / 3.6
 LOW_MU = (0.2, 0.2, 0.2, 0.2)
+
+
+def friction_factors(fz_n: float) -> tuple[float, float]:
+    """PAC2002 friction factors (longitudinal, lateral) of the shipped tyre at ``fz_n``."""
+    tyres = P.tyres
+    fz0 = tyres.friction_nominal_load_n
+    return (friction_load_factor(fz_n, fz0, tyres.longitudinal.friction_pdx1,
+                                 tyres.longitudinal.friction_pdx2),
+            friction_load_factor(fz_n, fz0, tyres.lateral.friction_pdy1,
+                                 tyres.lateral.friction_pdy2))
+
+
+def lateral_b(model: VehicleModel, wheel: int, fz_n: float) -> float:
+    """Lateral B of ``wheel`` at ``fz_n`` from the reference functions."""
+    return lateral_stiffness_factor(
+        model.lateral_stiffness_factors[wheel], fz_n, model.fz_nominal_n[wheel],
+        P.tyres.lateral.load_sensitivity, friction_factor=friction_factors(fz_n)[1],
+        friction_factor_axle=friction_factors(model.fz_nominal_n[wheel])[1])
 SPLIT_MU = (0.8, 0.2, 0.8, 0.2)
 
 
@@ -78,9 +97,15 @@ def steady_cornering(steer_wheel_deg: float, speed_mps: float = V80) -> VehicleS
     return model.snapshot()
 
 
-@pytest.mark.parametrize("steer_wheel_deg", [5.0, 15.0, 25.0, 32.0])
-def test_double_track_agrees_with_single_track_below_0_4g(steer_wheel_deg: float) -> None:
-    """Steady state at 80 km/h: yaw rate and a_y within 5 % of the single-track model (1)."""
+# (steering wheel deg, tolerance): the published tyre (PAC2002 PCY1 = 1.47, PEY1 = 0.004)
+# bends over earlier than the earlier estimate (C = 1.3, E = -1, chosen to stay linear):
+# at 32 deg (0.37 g) the double track is 5.9 % below the linear model, was 4.1 %.
+@pytest.mark.parametrize(("steer_wheel_deg", "tolerance"),
+                         [(5.0, 0.05), (15.0, 0.05), (25.0, 0.05), (32.0, 0.07)])
+def test_double_track_agrees_with_single_track_below_0_4g(steer_wheel_deg: float,
+                                                          tolerance: float) -> None:
+    """Steady state at 80 km/h: yaw rate and a_y within 5 % of the single-track model (1)
+    up to 0.3 g, within 7 % at 0.37 g, where the tyres leave their linear range."""
     dt_state = steady_cornering(steer_wheel_deg)
     delta = road_wheel_angle_rad(steer_wheel_deg, P.steering)
     st_state = SingleTrackState(0.0, 0.0)
@@ -88,8 +113,8 @@ def test_double_track_agrees_with_single_track_below_0_4g(steer_wheel_deg: float
         st_state = single_track_step(SP, st_state, delta, dt_state.vx_mps, DT)
     st_ay = lateral_acceleration_mps2(SP, st_state, delta, dt_state.vx_mps)
     assert st_ay < 0.41 * GRAVITY_MPS2
-    assert dt_state.yaw_rate_radps == pytest.approx(st_state.yaw_rate_radps, rel=0.05)
-    assert dt_state.ay_mps2 == pytest.approx(st_ay, rel=0.05)
+    assert dt_state.yaw_rate_radps == pytest.approx(st_state.yaw_rate_radps, rel=tolerance)
+    assert dt_state.ay_mps2 == pytest.approx(st_ay, rel=tolerance)
 
 
 @pytest.mark.parametrize("steer_wheel_deg", [-10.0, 5.0, 10.0])
@@ -245,21 +270,21 @@ def test_a_spin_that_ends_at_rest_leaves_no_side_slip_to_unwind() -> None:
                              brake_pressure_bar=(0.0, 0.0, 150.0, 150.0) if t > 0.2 else
                              (0.0, 0.0, 0.0, 0.0), mu=(0.5, 0.5, 0.5, 0.5))
 
-    rest_xy: tuple[float, float] | None = None
-    moved = 0.0
+    # At rest: from the first step after which the speed stays below 2 cm/s (a pass
+    # through zero while the tyres spring back at the stop is not rest).
+    path: list[tuple[float, float, float]] = []
     for i in range(6000):
         model.step(inputs(i * DT), DT)
-        if rest_xy is None and i * DT > 1.0 and math.hypot(model.vx, model.vy) < 0.02:
-            rest_xy = (model.x, model.y)
-        if rest_xy is not None:
-            moved = max(moved, math.hypot(model.x - rest_xy[0], model.y - rest_xy[1]))
+        path.append((math.hypot(model.vx, model.vy), model.x, model.y))
+    moving = [i for i, (speed, _, _) in enumerate(path) if speed >= 0.02]
+    rest = moving[-1] + 1 if moving else 0
     assert abs(model.psi) > math.pi / 2  # it spun
-    assert rest_xy is not None
+    assert rest * DT < 5.0  # and came to rest a second before the end
+    moved = max(math.hypot(x - path[rest][1], y - path[rest][2]) for _, x, y in path[rest:])
     assert moved < 0.01
     end = model.snapshot()
     for w, tan_alpha in enumerate(model.relaxation_states[1]):
-        b_y = load_scaled_stiffness(model.lateral_stiffness_factors[w], end.fz_n[w],
-                                    model.fz_nominal_n[w], lat.load_sensitivity)
+        b_y = lateral_b(model, w, end.fz_n[w])
         assert abs(tan_alpha) <= elastic_slip_limit(b_y, lat.shape_factor_c)
 
 
@@ -377,8 +402,7 @@ def test_inlined_copies_equal_the_reference_functions() -> None:
         for w in range(4):
             slip_speed = omega0[w] * radius - vcx[w]
             speed = abs(vcx[w])
-            b_y = load_scaled_stiffness(model.lateral_stiffness_factors[w], snap.fz_n[w],
-                                        model.fz_nominal_n[w], lat.load_sensitivity)
+            b_y = lateral_b(model, w, snap.fz_n[w])
             lo_x, hi_x = slip_state_bounds(kinematic_slip(slip_speed, speed, KINEMATIC_FLOOR_MPS),
                                            kappa_elastic)
             lo_y, hi_y = slip_state_bounds(kinematic_slip(-vcy[w], speed, KINEMATIC_FLOOR_MPS),
@@ -398,10 +422,14 @@ def test_inlined_copies_equal_the_reference_functions() -> None:
             tan_a -= blend * vcy[w] / tyres.low_speed_slip_speed_lateral_mps
             assert close(lams[w], slip_ratio_from_kappa(kap))
             assert close(alphas[w], math.atan(tan_a))
+            f_x, f_y = friction_factors(snap.fz_n[w])
+            assert close(model.friction_factors[0][w], f_x)
+            assert close(model.friction_factors[1][w], f_y)
             fx, fy = combined_forces(
-                lams[w], alphas[w], mu[w] * snap.fz_n[w], b_x=lon.stiffness_factor_b,
+                lams[w], alphas[w], mu[w] * snap.fz_n[w] * f_x, b_x=lon.stiffness_factor_b,
                 c_x=lon.shape_factor_c, e_x=lon.curvature_factor_e, u_peak_x=upx, b_y=b_y,
-                c_y=lat.shape_factor_c, e_y=lat.curvature_factor_e, u_peak_y=upy)
+                c_y=lat.shape_factor_c, e_y=lat.curvature_factor_e, u_peak_y=upy,
+                mu_fz_lateral_n=mu[w] * snap.fz_n[w] * f_y)
             assert close(snap.fx_n[w], fx)
             assert close(snap.fy_n[w], fy)
     assert blended > 1000  # the run reached the low-speed blend (it brakes to a stop)

@@ -127,13 +127,16 @@ def test_sim_cli_exits_2_on_bad_options_and_config(tmp_path: Path,
 
 def test_sim_cli_finds_a_for_swd_with_a_sis_first(tmp_path: Path,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    """swd without --a-deg runs a sis first and uses its A."""
+    """swd without --a-deg runs a sis first, once, and uses its A in both directions."""
     rc = main(["sim", "swd", "--amplitude", "1.5", "--no-plots", "--out", str(tmp_path)])
     printed = capsys.readouterr().out
-    assert "sis: A = " in printed
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert 15.0 < summary["settings"]["a_deg"] < 45.0
-    assert rc == (0 if summary["passed"] else 1)
+    assert printed.count("sis: A = ") == 1
+    summaries = [json.loads((tmp_path / d / "summary.json").read_text())
+                 for d in ("left", "right")]
+    assert [s["settings"]["direction"] for s in summaries] == ["left", "right"]
+    assert summaries[0]["settings"]["a_deg"] == summaries[1]["settings"]["a_deg"]
+    assert 15.0 < summaries[0]["settings"]["a_deg"] < 45.0
+    assert rc == (0 if all(s["passed"] for s in summaries) else 1)
 
 
 @pytest.mark.parametrize("name", ["sis", "dlc"])

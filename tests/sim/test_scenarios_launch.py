@@ -51,7 +51,13 @@ def test_launch_without_asr_shows_more_slip_and_fails(name: str) -> None:
         slip_after_grace(with_asr)))
     assert criterion(without, "peak drive-wheel slip") > 50.0
     assert not without.passed
-    assert criterion(without, "mean acceleration") < criterion(with_asr, "mean acceleration")
+    # Without ASR on mu 0.2 the van may not reach 30 km/h within the 20 s at all (it
+    # reached it at 19.7 s before the tyres' friction fell with load, 29.0 km/h after):
+    # no mean acceleration is then the worse result.
+    accel = next(c for c in without.criteria if c.name.startswith("mean acceleration"))
+    assert accel.passed is False
+    if accel.measured is not None:
+        assert accel.measured < criterion(with_asr, "mean acceleration")
 
 
 def test_without_asr_the_esp_degrades_for_the_missing_acknowledge() -> None:

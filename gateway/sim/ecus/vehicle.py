@@ -30,6 +30,7 @@ from gateway.sim.models.single_track import (
 )
 from gateway.sim.params import VehicleParams
 from gateway.sim.scenarios.base import DriverCommand, DriverView, ScenarioSetup
+from gateway.sim.trace import tyre_columns
 from gateway.wire.decode_result import Decoded, DecodeResult
 from gateway.wire.frames import (
     Frame,
@@ -220,6 +221,7 @@ class SimVehicle:
             row[f"slip_{wheel}"] = snap.wheel_slip[i]
             row[f"brake_torque_{wheel}_nm"] = snap.brake_torque_nm[i]
             row[f"esp_brake_request_{wheel}_bar"] = brake_req[i]
+        row.update(tyre_columns(snap, self.model.tyre_slips))
         if not all(math.isfinite(value) for value in row.values()):
             bad = sorted(k for k, value in row.items() if not math.isfinite(value))
             msg = f"non-finite trace values at t = {row['t_s']:.3f} s: {bad}"

@@ -19,10 +19,14 @@ Equations, with the tyre forces F_x, F_y in each wheel's frame and delta1 = delt
   speed). The states are bounded by the tyre's elastic deflection unless the tyre slides
   (:func:`gateway.sim.models.wheel.slip_state_bounds`), so a spin near standstill leaves
   no wound-up slip to unwind.
-- Tyre forces: Pacejka (19), (20) with D = mu_i Fz_i and normalised-slip combined slip
-  (:mod:`gateway.sim.models.tyre`); Fz from :mod:`gateway.sim.models.load_transfer`,
-  driven by the tyre forces of the previous step through a first-order lag (the body's
-  pitch/roll settling), which also breaks the algebraic loop load -> force -> load.
+- Tyre forces: Pacejka (19), (20) with D = mu_i(Fz_i) Fz_i, the friction falling with
+  the load as PAC2002's p_D1 + p_D2 dfz, and normalised-slip combined slip
+  (:mod:`gateway.sim.models.tyre`); Fz from :mod:`gateway.sim.models.load_transfer`:
+  longitudinally from the tyre forces of the previous step through a first-order lag
+  (the body's pitch settling), laterally from the roll degree of freedom (roll stiffness
+  and damping per axle, roll centre heights) and the axle forces of the previous step.
+  The one-step delay breaks the algebraic loop load -> force -> load. A wheel whose load
+  would fall below zero lifts (``VehicleState.wheel_lift``).
 - (10): aero drag and grade on the body; rolling resistance at each wheel in (11).
 - (11)-(14): wheels, open differential and brake friction (:mod:`.wheel`), the inverter's
   current controller and the motor (:mod:`.inverter_model`, :mod:`.motor`).
@@ -49,9 +53,14 @@ from typing import NamedTuple
 
 from gateway.sim.models.brakes import BrakeHydraulics
 from gateway.sim.models.inverter_model import InverterModel
-from gateway.sim.models.load_transfer import LoadTransfer
+from gateway.sim.models.load_transfer import Lifts, RollModel, lifted_loads
 from gateway.sim.models.motor import drive_torque_nm
-from gateway.sim.models.tyre import elastic_slip_limit, peak_argument
+from gateway.sim.models.tyre import (
+    FRICTION_FACTOR_MIN,
+    elastic_slip_limit,
+    friction_load_factor,
+    peak_argument,
+)
 from gateway.sim.models.wheel import (
     KINEMATIC_FLOOR_MPS,
     ROLLING_STANDSTILL_MPS,
@@ -68,6 +77,7 @@ MAX_STEP_S = 0.002  # the stability analysis above holds to 2 ms; refuse coarser
 MU_MAX = 2.0  # above any road; larger values are input errors
 GRADE_MAX_PCT = 60.0  # steeper than any road (31 degrees)
 RADPS_TO_RPM = 60.0 / (2.0 * math.pi)
+NO_LIFT: Lifts = (False, False, False, False)
 
 
 def _check_quad(name: str, values: tuple[float, ...], low: float, high: float, *,
@@ -152,6 +162,9 @@ class VehicleState(NamedTuple):
     vq_v: float
     dc_voltage_v: float
     dc_current_a: float
+    roll_rad: float = 0.0  # body roll, positive right side down (ISO 8855)
+    roll_rate_radps: float = 0.0
+    wheel_lift: tuple[bool, bool, bool, bool] = (False, False, False, False)  # Fz reached 0
 
 
 class _Constants(NamedTuple):
@@ -186,18 +199,26 @@ class _Constants(NamedTuple):
     kappa_elastic: float  # |kappa| up to which the tyre deflects; beyond, it slides
     inv_c_y: float  # 1 / C_y: the lateral elastic limit is 1 / (B_y C_y) at each load
     load_sensitivity: float
+    inv_fz0_mu: float  # 1 / F_z0 of the friction's load dependence
+    mu_slope_x: float  # p_Dx2 / p_Dx1: friction change per unit dfz over the road's mu
+    mu_slope_y: float  # p_Dy2 / p_Dy1
     wheel_x: Quad
     wheel_y: Quad
     b_y0: Quad  # lateral B at the nominal load of each wheel
     inv_fz0: Quad  # 1 / nominal load
+    mu_y0: Quad  # lateral friction factor at each wheel's nominal load
 
 
 def _constants(params: VehicleParams) -> _Constants:
     ch, lat, lon = params.chassis, params.tyres.lateral, params.tyres.longitudinal
     fz0_f, fz0_r = ch.static_load_front_n, ch.static_load_rear_n
     # Lateral B at nominal load from the per-tyre cornering stiffness: B C D = C_fo (C_ro).
-    by_f = lat.cornering_stiffness_front_n_per_rad / (lat.shape_factor_c * fz0_f)
-    by_r = lat.cornering_stiffness_rear_n_per_rad / (lat.shape_factor_c * fz0_r)
+    # With the friction's load dependence D = mu(Fz) Fz, so B = C_fo / (C mu(Fz0) Fz0).
+    fz0_mu = params.tyres.friction_nominal_load_n
+    muy_f = friction_load_factor(fz0_f, fz0_mu, lat.friction_pdy1, lat.friction_pdy2)
+    muy_r = friction_load_factor(fz0_r, fz0_mu, lat.friction_pdy1, lat.friction_pdy2)
+    by_f = lat.cornering_stiffness_front_n_per_rad / (lat.shape_factor_c * muy_f * fz0_f)
+    by_r = lat.cornering_stiffness_rear_n_per_rad / (lat.shape_factor_c * muy_r * fz0_r)
     radius = params.wheels.effective_radius_m
     return _Constants(
         steer_rad_per_deg=math.pi / 180.0 / params.steering.ratio,
@@ -230,12 +251,16 @@ def _constants(params: VehicleParams) -> _Constants:
         kappa_elastic=elastic_slip_limit(lon.stiffness_factor_b, lon.shape_factor_c),
         inv_c_y=1.0 / lat.shape_factor_c,
         load_sensitivity=lat.load_sensitivity,
+        inv_fz0_mu=1.0 / fz0_mu,
+        mu_slope_x=lon.friction_pdx2 / lon.friction_pdx1,
+        mu_slope_y=lat.friction_pdy2 / lat.friction_pdy1,
         wheel_x=(ch.cg_to_front_axle_m, ch.cg_to_front_axle_m,
                  -ch.cg_to_rear_axle_m, -ch.cg_to_rear_axle_m),
         wheel_y=(0.5 * ch.track_front_m, -0.5 * ch.track_front_m,
                  0.5 * ch.track_rear_m, -0.5 * ch.track_rear_m),
         b_y0=(by_f, by_f, by_r, by_r),
         inv_fz0=(1.0 / fz0_f, 1.0 / fz0_f, 1.0 / fz0_r, 1.0 / fz0_r),
+        mu_y0=(muy_f, muy_f, muy_r, muy_r),
     )
 
 
@@ -262,13 +287,20 @@ class VehicleModel:
         "_fx",
         "_fx_lt",
         "_fy",
-        "_fy_lt",
+        "_fy_front",
+        "_fy_rear",
         "_fz",
         "_inverter",
         "_kappa",
+        "_lift",
+        "_lifted",
         "_load",
         "_lt_alpha",
         "_omega",
+        "_roll",
+        "_roll_dyn_c",
+        "_roll_loads_c",
+        "_roll_rate",
         "_slip_angle",
         "_slip_ratio",
         "_steer_deg",
@@ -310,14 +342,16 @@ class VehicleModel:
         self.params = params
         self._c = _constants(params)
         c = self._c
-        # Per wheel: index, position (x, y), lateral B and 1/Fz at nominal load, steered.
+        # Per wheel: index, position (x, y), lateral B times the lateral friction factor
+        # and 1/Fz at nominal load, steered.
         self._wheels = tuple(
-            (i, c.wheel_x[i], c.wheel_y[i], c.b_y0[i], c.inv_fz0[i], i < 2) for i in range(4)
+            (i, c.wheel_x[i], c.wheel_y[i], c.b_y0[i] * c.mu_y0[i], c.inv_fz0[i], i < 2)
+            for i in range(4)
         )
         self._brakes = BrakeHydraulics(params.brakes)
         self._inverter = InverterModel(params.motor, params.inverter, params.battery,
                                        params.speed_torque_map)
-        self._load = LoadTransfer(params.chassis)
+        self._load = RollModel(params.chassis)
         self._dt = -1.0
         self._dt_sigma_x = self._dt_sigma_y = self._lt_alpha = 0.0
         self._steps = 0
@@ -337,10 +371,17 @@ class VehicleModel:
         self._slip_ratio = [0.0, 0.0, 0.0, 0.0]  # lambda the tyres saw last step
         self._slip_angle = [0.0, 0.0, 0.0, 0.0]  # alpha (rad) the tyres saw last step
         self._fy = [0.0, 0.0, 0.0, 0.0]
-        self._fz = self._load.loads_n(0.0, 0.0, 1.0)
+        self._fz = self._load.loads_n(0.0, 0.0, 0.0, 1.0)
+        # The roll state lives here; the step inlines RollModel.loads_n and .advance.
+        self._roll_loads_c = self._load.load_constants
+        self._roll_dyn_c = self._load.dynamics_constants
+        self._roll = self._roll_rate = 0.0
+        self._lift: Lifts = NO_LIFT
+        self._lifted = False
         self._vcx = [initial_speed_mps] * 4
         self._vcy = [0.0, 0.0, 0.0, 0.0]
-        self._fx_lt = self._fy_lt = 0.0
+        self._fx_lt = 0.0
+        self._fy_front = self._fy_rear = 0.0
 
     @property
     def t_s(self) -> float:
@@ -392,6 +433,34 @@ class VehicleModel:
         return self._c.b_y0
 
     @property
+    def friction_factors(self) -> tuple[Quad, Quad]:
+        """Peak friction over the road's mu, longitudinal and lateral, per wheel, last step.
+
+        PAC2002's (p_D1 + p_D2 dfz) / p_D1 at each wheel's load
+        (:func:`gateway.sim.models.tyre.friction_load_factor`).
+        """
+        c, fz = self._c, self._fz
+        f_min = FRICTION_FACTOR_MIN
+        fx = [max(1.0 + c.mu_slope_x * (f * c.inv_fz0_mu - 1.0), f_min) for f in fz]
+        fy = [max(1.0 + c.mu_slope_y * (f * c.inv_fz0_mu - 1.0), f_min) for f in fz]
+        return (fx[0], fx[1], fx[2], fx[3]), (fy[0], fy[1], fy[2], fy[3])
+
+    @property
+    def roll_rad(self) -> float:
+        """Body roll after the last step (rad), positive right side down (ISO 8855)."""
+        return self._roll
+
+    @property
+    def roll_rate_radps(self) -> float:
+        """Body roll rate after the last step (rad/s)."""
+        return self._roll_rate
+
+    @property
+    def wheel_lift(self) -> Lifts:
+        """Which wheels' load reached zero in the last step (FL, FR, RL, RR)."""
+        return self._lift
+
+    @property
     def inverter(self) -> InverterModel:
         """The simulated inverter (current controller and motor) inside the vehicle."""
         return self._inverter
@@ -423,7 +492,7 @@ class VehicleModel:
         (steer_gain, delta_max, k, eta, radius, inv_mass, inv_iz, drag_coeff, rr_per_n,
          inv_rr_v, i_front, i_rear, j_carrier, v_low, inv_v_low, inv_vsx, inv_vsy,
          b_x, c_x, e_x, upx, c_y, e_y, upy, inv_upx, inv_upy, k_el, inv_c_y, eps_y,
-         _wx, _wy, _by0, _inv_fz0) = self._c
+         inv_fz0_mu, mu_sx, mu_sy, _wx, _wy, _by0, _inv_fz0, _muy0) = self._c
 
         # Steering (as steering.road_wheel_angle_rad) and brake hydraulics.
         delta = inputs.steer_wheel_deg * steer_gain
@@ -446,14 +515,29 @@ class VehicleModel:
         drive = drive_torque_nm(motor_torque, motor_speed, k, eta)
         self._drive_torque = drive
 
-        # Vertical loads from the lagged tyre forces.
+        # Vertical loads: the lagged longitudinal force, the roll state and the axle forces.
         grade = inputs.grade_pct
         if grade:
             theta = math.atan(grade / 100.0)
             cos_g, sin_g = math.cos(theta), math.sin(theta)
         else:
             cos_g, sin_g = 1.0, 0.0
-        fz = self._load.loads_n(self._fx_lt, self._fy_lt, cos_g)
+        # Inlined copy of RollModel.loads_n (a test checks the two agree).
+        (st_f, st_r, lon_lt, k_f, c_f, h_f, inv_tf, k_r, c_r, h_r,
+         inv_tr) = self._roll_loads_c
+        phi, phi_rate, fx_lt = self._roll, self._roll_rate, self._fx_lt
+        front = st_f * cos_g - lon_lt * fx_lt
+        rear = st_r * cos_g + lon_lt * fx_lt
+        d_f = (k_f * phi + c_f * phi_rate + self._fy_front * h_f) * inv_tf
+        d_r = (k_r * phi + c_r * phi_rate + self._fy_rear * h_r) * inv_tr
+        fl, fr, rl, rr = front - d_f, front + d_f, rear - d_r, rear + d_r
+        if fl > 0.0 and fr > 0.0 and rl > 0.0 and rr > 0.0:
+            fz = (fl, fr, rl, rr)
+            if self._lifted:
+                self._lift, self._lifted = NO_LIFT, False
+        else:
+            fz, self._lift = lifted_loads((fl, fr, rl, rr), front, rear)
+            self._lifted = True
 
         # Tyres: contact-point kinematics (5)-(9), relaxation states, forces (19)-(20).
         vx, vy, r = self.vx, self.vy, self.r
@@ -465,10 +549,13 @@ class VehicleModel:
         lam_s, alp_s = self._slip_ratio, self._slip_angle
         wheels = self._wheels
         bx_over_upx = b_x * inv_upx
-        fx_sum = fy_sum = mz = 0.0
+        f_min = FRICTION_FACTOR_MIN
+        mu_x0, mu_y0 = 1.0 - mu_sx, 1.0 - mu_sy
+        mu_x1, mu_y1 = mu_sx * inv_fz0_mu, mu_sy * inv_fz0_mu
+        fx_sum = fy_sum = mz = fy_front = 0.0
         loads = [0.0, 0.0, 0.0, 0.0]
         damping = [0.0, 0.0, 0.0, 0.0]
-        for i, xi, yi, b_y_nominal, inv_fz_nominal, steered in wheels:
+        for i, xi, yi, b_y_mu_nominal, inv_fz_nominal, steered in wheels:
             vxi = vx - r * yi
             vyi = vy + r * xi
             if steered:
@@ -482,9 +569,15 @@ class VehicleModel:
             wheel_speed = omega[i] * radius
             slip_speed = wheel_speed - vcx
             fzi = fz[i]
-            # Load-degressive lateral stiffness (as tyre.load_scaled_stiffness).
+            # Friction falling with load (as tyre.friction_load_factor), PAC2002 p_D2.
+            f_mx = mu_x0 + mu_x1 * fzi  # 1 + (p_Dx2 / p_Dx1) (Fz / F_z0 - 1)
+            f_my = mu_y0 + mu_y1 * fzi
+            f_mx = f_mx if f_mx > f_min else f_min
+            f_my = f_my if f_my > f_min else f_min
+            # Load-degressive cornering stiffness, independent of mu(Fz) (as
+            # tyre.lateral_stiffness_factor).
             scale = 1.0 - eps_y * (fzi * inv_fz_nominal - 1.0)
-            b_y = b_y_nominal * (scale if scale > 0.2 else 0.2)
+            b_y = b_y_mu_nominal * (scale if scale > 0.2 else 0.2) / f_my
             # Relaxation states, implicit Euler (as wheel.relax_kappa, relax_tan_alpha), held
             # within the elastic deflection unless the kinematic slip lies beyond it (as
             # wheel.slip_state_bounds with wheel.kinematic_slip). Inside the elastic limit
@@ -523,23 +616,26 @@ class VehicleModel:
             alp_s[i] = alp
             # Combined-slip Pacejka, inlined copy of tyre.combined_forces (a test checks
             # the two agree on every step of a manoeuvre).
-            d_i = mu[i] * fzi
+            mu_fz = mu[i] * fzi
+            d_i = mu_fz * f_mx
+            d_y = mu_fz * f_my
             sx = lam * bx_over_upx
             sy = alp * b_y * inv_upy
             s_c = sqrt(sx * sx + sy * sy)
             if s_c < 1e-9:
                 fxi = d_i * b_x * c_x * lam
-                fyi = d_i * b_y * c_y * alp
+                fyi = d_y * b_y * c_y * alp
             else:
                 ux = s_c * upx
                 uy = s_c * upy
                 fxi = d_i * sin(c_x * atan(ux - e_x * (ux - atan(ux)))) * sx / s_c
-                fyi = d_i * sin(c_y * atan(uy - e_y * (uy - atan(uy)))) * sy / s_c
+                fyi = d_y * sin(c_y * atan(uy - e_y * (uy - atan(uy)))) * sy / s_c
             fx_t[i] = fxi
             fy_t[i] = fyi
             if steered:
                 fxb = fxi * cos_d - fyi * sin_d
                 fyb = fxi * sin_d + fyi * cos_d
+                fy_front += fyb
             else:
                 fxb, fyb = fxi, fyi
             fx_sum += fxb
@@ -583,10 +679,16 @@ class VehicleModel:
         omega[2] = rear_wheel_step(omega[2], loads[2], caps[2], i_rear, damping[2], dt_s)
         omega[3] = rear_wheel_step(omega[3], loads[3], caps[3], i_rear, damping[3], dt_s)
 
-        # Load transfer follows the tyre forces with the body's pitch/roll lag.
-        a_lt = self._lt_alpha
-        self._fx_lt += (fx_sum - self._fx_lt) * a_lt
-        self._fy_lt += (fy_sum - self._fy_lt) * a_lt
+        # Longitudinal load transfer follows the tyre forces with the body's pitch lag;
+        # the roll degree of freedom carries the lateral one.
+        self._fx_lt += (fx_sum - self._fx_lt) * self._lt_alpha
+        self._fy_front = fy_front
+        self._fy_rear = fy_sum - fy_front
+        # Inlined copy of RollModel.advance.
+        arm, k_roll, c_roll, inv_i_roll = self._roll_dyn_c
+        phi_rate += dt_s * (arm * fy_sum - k_roll * phi - c_roll * phi_rate) * inv_i_roll
+        self._roll_rate = phi_rate
+        self._roll = phi + dt_s * phi_rate
         self._steps += 1
 
     def snapshot(self) -> VehicleState:
@@ -625,4 +727,7 @@ class VehicleModel:
             inv.vq_v,
             inv.dc_voltage_v,
             inv.dc_current_a,
+            self._roll,
+            self._roll_rate,
+            self._lift,
         )

@@ -1,8 +1,18 @@
 """Pacejka tyre, eqs. (19)-(20), with combined-slip coupling by normalised slip.
 
 Pure slip (19)/(20): ``F = D sin(C atan(B x - E (B x - atan(B x)))) + S_v``, x = slip + S_h,
-with D = mu * Fz. The model uses S_h = S_v = 0 (a symmetric tyre: there is no conicity
+with D = mu(Fz) * Fz. The model uses S_h = S_v = 0 (a symmetric tyre: there is no conicity
 or ply-steer data for this tyre); :func:`pacejka` keeps them for completeness.
+
+Load sensitivity of the friction, as PAC2002's mu = lambda_mu (p_D1 + p_D2 dfz) with
+dfz = (Fz - F_z0) / F_z0: :func:`friction_load_factor` is mu(Fz) / mu_road with
+lambda_mu = mu_road / p_D1, so the road's mu is the friction at the data set's nominal
+load. The lateral B follows from the cornering stiffness, B = C_alpha(Fz) / (C D(Fz)),
+so the friction's load dependence does not change the cornering stiffness
+(:func:`lateral_stiffness_factor`), as in MF, where K_y has parameters of its own. The
+longitudinal B is held constant: the slip stiffness follows D (it falls by 7 % at twice
+F_z0 with the shipped p_Dx2, where the data set's PKX2, PKX3 have it rise by 14 %; the
+longitudinal slip stiffness is not what the limit handling turns on).
 
 Combined slip: normalised slip ("friction ellipse by similarity"). Each slip is divided
 by the slip at which its pure-slip force peaks, s_x = lambda / lambda_peak,
@@ -103,23 +113,53 @@ def combined_forces(
     c_y: float,
     e_y: float,
     u_peak_y: float,
+    mu_fz_lateral_n: float | None = None,
 ) -> tuple[float, float]:
     """Longitudinal and lateral tyre force (N, tyre frame) under combined slip.
 
     ``slip_ratio`` is the paper's lambda (9), ``slip_angle_rad`` alpha (5)-(8),
-    ``mu_fz_n`` is D = mu * Fz; ``u_peak_*`` come from :func:`peak_argument`.
+    ``mu_fz_n`` is D_x = mu_x(Fz) * Fz and ``mu_fz_lateral_n`` D_y = mu_y(Fz) * Fz (None:
+    the same as D_x); ``u_peak_*`` come from :func:`peak_argument`. With D_x != D_y the
+    sliding forces lie on the friction ellipse of semi-axes D_x, D_y.
     """
+    d_y = mu_fz_n if mu_fz_lateral_n is None else mu_fz_lateral_n
     sx = slip_ratio * b_x / u_peak_x
     sy = slip_angle_rad * b_y / u_peak_y
     s = math.sqrt(sx * sx + sy * sy)
     if s < 1e-9:
         # Linear limit: both forces are their slope times the slip (no 0/0).
-        return mu_fz_n * b_x * c_x * slip_ratio, mu_fz_n * b_y * c_y * slip_angle_rad
+        return mu_fz_n * b_x * c_x * slip_ratio, d_y * b_y * c_y * slip_angle_rad
     ux = s * u_peak_x
     uy = s * u_peak_y
     fx0 = mu_fz_n * math.sin(c_x * math.atan(ux - e_x * (ux - math.atan(ux))))
-    fy0 = mu_fz_n * math.sin(c_y * math.atan(uy - e_y * (uy - math.atan(uy))))
+    fy0 = d_y * math.sin(c_y * math.atan(uy - e_y * (uy - math.atan(uy))))
     return fx0 * sx / s, fy0 * sy / s
+
+
+FRICTION_FACTOR_MIN = 0.1  # keeps D > 0 at loads far beyond any data set (dfz > 4)
+
+
+def friction_load_factor(fz_n: float, fz_nominal_n: float, p_d1: float, p_d2: float) -> float:
+    """Peak friction at load ``fz_n`` (N) over the road's mu: (p_D1 + p_D2 dfz) / p_D1.
+
+    dfz = (Fz - F_z0) / F_z0 with ``fz_nominal_n`` = F_z0 (N), PAC2002's p_D1, p_D2
+    (dimensionless); floored at :data:`FRICTION_FACTOR_MIN`.
+    """
+    factor = 1.0 + p_d2 / p_d1 * (fz_n / fz_nominal_n - 1.0)
+    return max(factor, FRICTION_FACTOR_MIN)
+
+
+def lateral_stiffness_factor(b_nominal: float, fz_n: float, fz_axle_n: float,
+                             load_sensitivity: float, *, friction_factor: float,
+                             friction_factor_axle: float) -> float:
+    """Lateral B (1/rad) at load ``fz_n`` (N), cornering stiffness as load_scaled_stiffness.
+
+    ``b_nominal`` is B at the axle's static load ``fz_axle_n`` (N), where the friction
+    factor is ``friction_factor_axle``; dividing by the friction factor at ``fz_n``
+    keeps the slope B C D, the cornering stiffness, independent of mu(Fz).
+    """
+    b = load_scaled_stiffness(b_nominal, fz_n, fz_axle_n, load_sensitivity)
+    return b * friction_factor_axle / friction_factor
 
 
 def load_scaled_stiffness(
