@@ -16,6 +16,7 @@ nav:
   - Log replay: replay.md
   - Simulation: simulation.md
   - Vehicle models: vehicle-models.md
+  - Model validation: validate.md
   - Measurements: measurements.md
   - Decisions: decisions.md
   - Development: development.md

@@ -14,6 +14,7 @@ from gateway.commands import (
     replay_cmd,
     run_cmd,
     sim_cmd,
+    validate_cmd,
     vehicle_cmd,
 )
 
@@ -26,6 +27,7 @@ _COMMANDS: tuple[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]],
     replay_cmd.register,
     run_cmd.register,
     sim_cmd.register,
+    validate_cmd.register,
     vehicle_cmd.register,
 )
 

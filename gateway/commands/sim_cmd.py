@@ -10,9 +10,13 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gateway.commands.extras import require_sim_extra
 from gateway.config import ConfigError, GatewayConfig, load_config
+
+if TYPE_CHECKING:
+    from gateway.transport.logfile import BusLog
 
 EXIT_PASS = 0
 EXIT_CRITERION_FAILED = 1
@@ -35,6 +39,15 @@ def mu_list(text: str) -> tuple[float, ...]:
         msg = f"--mu takes one or two values, got {len(values)}"
         raise argparse.ArgumentTypeError(msg)
     return values
+
+
+def per_direction(path: Path | None, direction: str) -> Path | None:
+    """Return the bus log of one direction of a two-direction run (swd.log: swd-left.log)."""
+    if path is None:
+        return None
+    name = path.name
+    stem, dot, suffixes = name.partition(".")
+    return path.with_name(f"{stem}-{direction}{dot}{suffixes}")
 
 
 def add_scenario_options(p: argparse.ArgumentParser) -> None:
@@ -75,6 +88,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--config", type=Path, default=None,
                    help="gateway configuration file (default: built-in defaults)")
     p.add_argument("--no-plots", action="store_true", help="write no PNG files")
+    p.add_argument("--bus-log", type=Path, default=None, metavar="FILE",
+                   help="also record every frame of the closed loop (partner frames as Rx, "
+                        "the gateway's as Tx) on channel can0, stamped with the simulation's "
+                        "time from 0 s, in the format of the suffix: .log (candump -L), "
+                        ".asc, .blf, .trc, .csv, .db, .mf4; .log.gz, .asc.gz, .trc.gz, "
+                        ".csv.gz compressed. asr-gateway replay FILE gives the run's "
+                        "commands again")
     p.add_argument("--direction", choices=("left", "right", "both"), default=None,
                    help="swd: the first steer to the left, to the right, or both runs, each "
                         "in its own sub-folder of --out (default both, as FMVSS 126 runs)")
@@ -85,6 +105,20 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def load_gateway_config(path: Path | None) -> GatewayConfig:
     """Load the gateway configuration (defaults without a file); raises ConfigError."""
     return GatewayConfig() if path is None else load_config(path)
+
+
+def start_bus_log(args: argparse.Namespace) -> BusLog | int | None:
+    """Create the ``--bus-log`` file (None without one); EXIT_USAGE when it cannot be."""
+    if args.bus_log is None:
+        return None
+    from gateway.transport.logfile import BusLog, LogFileError  # noqa: PLC0415
+
+    try:
+        args.bus_log.parent.mkdir(parents=True, exist_ok=True)
+        return BusLog(args.bus_log)
+    except (LogFileError, OSError) as exc:
+        print(f"asr-gateway sim {args.scenario}: --bus-log: {exc}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 def run(args: argparse.Namespace) -> int:
@@ -118,7 +152,8 @@ def run(args: argparse.Namespace) -> int:
             # Both directions, A found once; the worse exit status of the two counts.
             return max(run(argparse.Namespace(**{**vars(args), "direction": d,
                                                  "out": out_dir / d,
-                                                 "a_deg": options.swa_a_deg}))
+                                                 "a_deg": options.swa_a_deg,
+                                                 "bus_log": per_direction(args.bus_log, d)}))
                        for d in ("left", "right"))
         scenario = for_direction(scenario, direction)
         setup = scenario.setup(options, params)
@@ -129,7 +164,14 @@ def run(args: argparse.Namespace) -> int:
     print(f"{scenario.name}: {scenario.title}")
     for line in text:
         print(f"  {line}")
-    result = run_offline(scenario, options, params=params, cfg=cfg)
+    bus_log = start_bus_log(args)
+    if isinstance(bus_log, int):
+        return bus_log
+    try:
+        result = run_offline(scenario, options, params=params, cfg=cfg, bus_log=bus_log)
+    finally:
+        if bus_log is not None:
+            bus_log.close()
     print()
     print(results_table(result.criteria))
     verdict = "PASS" if result.passed else "FAIL"
@@ -148,5 +190,10 @@ def run(args: argparse.Namespace) -> int:
     written = write_outputs(out_dir, result.setup, scenario.title, criteria=result.criteria,
                             criteria_text=text, trace=result.trace, params=params,
                             run=run_info, plots=not args.no_plots)
+    if bus_log is not None:
+        written.append(bus_log.path)
+        if result.bus_log_skipped:
+            print(f"bus log: {result.bus_log_skipped} vehicle frames outside their DBC "
+                  "range left out")
     print("wrote " + ", ".join(str(p) for p in written))
     return EXIT_PASS if result.passed else EXIT_CRITERION_FAILED

@@ -25,6 +25,7 @@ if TYPE_CHECKING:  # the simulation is imported only when the command runs
     from gateway.sim.params import VehicleParams
     from gateway.sim.run.realtime import RealtimeResult
     from gateway.sim.scenarios.base import Scenario, ScenarioOptions
+    from gateway.transport.logfile import BusLog
 
 EXIT_PASS = 0
 EXIT_CRITERION_FAILED = 1
@@ -58,6 +59,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--connect-timeout-s", type=float, default=10.0,
                    help="how long to wait for the gateway's frames (default 10 s)")
     p.add_argument("--no-plots", action="store_true", help="write no PNG files")
+    p.add_argument("--bus-log", type=Path, default=None, metavar="FILE",
+                   help="record every frame the vehicle sends (as Rx: the gateway's partners) "
+                        "and every gateway frame it receives (as Tx), stamped from the start "
+                        "of the connect phase, in the format of the suffix: .log (candump -L), "
+                        ".asc, .blf, .trc, .csv, .db, .mf4; .log.gz, .asc.gz, .trc.gz, .csv.gz")
     add_scenario_options(p)
     p.set_defaults(func=run)
 
@@ -162,10 +168,15 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     cfg = prep.cfg
+    bus_log = _start_bus_log(args.bus_log)
+    if isinstance(bus_log, int):
+        return bus_log
     try:
         bus = open_bus(cfg.can, receive_ids=receive_ids(Codec()))
     except BusOpenError as exc:
         print(str(exc), file=sys.stderr)
+        if bus_log is not None:
+            bus_log.close()
         return EXIT_USAGE
     where = f":{cfg.can.port}" if cfg.can.interface == "udp_loopback" else ""
     print(f"vehicle: {prep.scenario.name} on {cfg.can.interface} {cfg.can.channel}{where}, "
@@ -176,10 +187,27 @@ def run(args: argparse.Namespace) -> int:
         result = run_realtime(bus, prep.scenario, prep.options, params=prep.params, cfg=cfg,
                               duration_s=args.duration_s,
                               connect_timeout_s=args.connect_timeout_s,
-                              stop_requested=lambda: stop["requested"])
+                              stop_requested=lambda: stop["requested"], bus_log=bus_log)
     except GatewayNotFoundError as exc:
         print(f"vehicle: {exc}", file=sys.stderr)
         return EXIT_NO_GATEWAY
     finally:
         bus.shutdown()
+        if bus_log is not None:
+            bus_log.close()
+            print(f"vehicle: bus log {bus_log.path}")
     return _report(args, prep, result)
+
+
+def _start_bus_log(path: Path | None) -> BusLog | int | None:
+    """Open the ``--bus-log`` writer (None without one); EXIT_USAGE when it cannot be."""
+    if path is None:
+        return None
+    from gateway.transport.logfile import BusLog, LogFileError  # noqa: PLC0415
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return BusLog(path)
+    except (LogFileError, OSError) as exc:
+        print(f"asr-gateway vehicle: --bus-log: {exc}", file=sys.stderr)
+        return EXIT_USAGE

@@ -22,11 +22,13 @@ from __future__ import annotations
 
 import gzip
 import importlib.util
+import io
+import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Final, Protocol
+from typing import IO, Any, Final, Protocol
 
 import can
 
@@ -47,10 +49,22 @@ READERS: Final[dict[str, Callable[..., Any]]] = {
     "db": can.SqliteReader,
     "mf4": can.MF4Reader,
 }
+# How the messages name each format.
+FORMAT_LABELS: Final[dict[str, str]] = {
+    "log": "candump", "asc": "ASC", "blf": "BLF", "trc": "TRC", "csv": "CSV",
+    "db": "SQLite", "mf4": "MF4",
+}
 # Formats python-can reads from a text stream; the others from a binary one. SQLite needs
 # a real file, and MF4 is read by asammdf from a file: neither from a gzip stream.
 _TEXT_FORMATS: Final = frozenset({"log", "asc", "trc", "csv"})
 _BINARY_FORMATS: Final = frozenset({"blf"})
+# How each binary format's file begins: checked before its reader opens the file, since
+# a reader that fails on a foreign file may leave it open (MF4) or say little (SQLite).
+_MAGIC: Final[dict[str, tuple[bytes, ...]]] = {
+    "blf": (b"LOGG",),
+    "mf4": (b"MDF     ", b"UnFinMF "),  # finished, and not finalised by its writer
+    "db": (b"SQLite format 3\x00",),
+}
 
 
 class ReplayError(Exception):
@@ -94,6 +108,7 @@ class ReplayStats:
     cycles: int = 0
     first_s: float | None = None
     last_s: float | None = None
+    truncated: str | None = None  # the log ended early: where (see LogMessages.truncated)
 
 
 def log_format(path: Path, fmt: str | None = None) -> str:
@@ -117,11 +132,174 @@ def log_format(path: Path, fmt: str | None = None) -> str:
     return name
 
 
-def open_log(path: Path, fmt: str | None = None) -> Iterator[can.Message]:
+# A forward jump between two frames longer than this (s) is taken for a wrong timestamp:
+# the node would run a cycle per 10 ms of it (an epoch stamp after relative ones would be
+# 10^11 cycles). An hour is longer than any pause within one recording.
+MAX_GAP_S: Final = 3600.0
+
+
+class LogMessages(Iterator[can.Message]):
+    """The messages of one log, read lazily; what :func:`open_log` returns.
+
+    Beyond the iteration: :attr:`records` read so far, :meth:`fraction` of the file read
+    (for a progress bar; None where the reader does not tell), and :attr:`truncated`,
+    set when the log ended early (a gzip stream cut short, a last line cut mid-line, a
+    BLF shorter than its header says): one line saying where, the messages read up to
+    there stand.
+    """
+
+    def __init__(self, path: Path, name: str, reader: Any, *,
+                 position: Callable[[], int] | None, lines: _Lines | None,
+                 max_gap_s: float) -> None:
+        self.path = path
+        self.format = name
+        self.records = 0
+        self.truncated: str | None = None
+        self._cut_at: str | None = None
+        self._reader = reader
+        self._position = position
+        self._lines = lines
+        self._size = path.stat().st_size
+        self._max_gap_s = max_gap_s
+        self._last_s: float | None = None
+        self._it = self._messages()
+
+    def __next__(self) -> can.Message:
+        return next(self._it)
+
+    def fraction(self) -> float | None:
+        """Share of the file read so far (0..1), None when the reader does not tell."""
+        if self._position is None or self._size <= 0:
+            return None
+        try:
+            return min(1.0, self._position() / self._size)
+        except (OSError, ValueError):  # a closed file at the end
+            return 1.0
+
+    def where(self) -> str:
+        """Say where the record read last is: its line for text logs, else its number."""
+        if self._lines is not None:
+            return f"line {self._lines.number}"
+        return f"record {self.records + 1}"
+
+    def _fail(self, what: str) -> ReplayError:
+        label = FORMAT_LABELS[self.format]
+        return ReplayError(f"{self.path}: corrupt {label} log at {self.where()} "
+                           f"(after {self.records} good records): {what}")
+
+    def _messages(self) -> Iterator[can.Message]:
+        with self._reader:
+            it = iter(self._reader)
+            while True:
+                try:
+                    msg = next(it)
+                except StopIteration:
+                    break
+                except EOFError:
+                    # The compressed stream ended before its end marker: cut short.
+                    self._truncate("the compressed stream ends early")
+                    break
+                except ReplayError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - a corrupt record raises whatever its parser hits
+                    raise self._fail(_reason(exc)) from None
+                self._check_time(msg)
+                self.records += 1
+                yield msg
+            if self._lines is not None and self._lines.cut is not None:
+                self._truncate(self._lines.cut)
+            self._check_blf_size()
+        if self.records == 0:
+            if self._cut_at is not None:
+                raise ReplayError(f"{self.path}: truncated log: {self._cut_at}, before its "
+                                  "first frame")
+            raise ReplayError(f"{self.path}: no CAN frames in the log")
+
+    def _check_time(self, msg: can.Message) -> None:
+        at_s = float(msg.timestamp)
+        if not math.isfinite(at_s):
+            raise self._fail(f"timestamp {msg.timestamp!r} is not a finite number")
+        last = self._last_s
+        if last is not None and at_s - last > self._max_gap_s:
+            raise self._fail(
+                f"the timestamp jumps {at_s - last:.6g} s forward (from {last:.6f} to "
+                f"{at_s:.6f} s), more than the {self._max_gap_s:g} s a recording pauses: "
+                "a wrong timestamp")
+        self._last_s = at_s if last is None else max(last, at_s)
+
+    def _check_blf_size(self) -> None:
+        # A BLF cut mid-object reads as a shorter log: python-can stops at the cut without
+        # a word. The header gives the file's size (0 from a writer that never finished).
+        expected = getattr(self._reader, "file_size", 0) if self.format == "blf" else 0
+        if expected and self.path.suffix.lower() != ".gz" and self._size < expected:
+            self._truncate(f"the file has {self._size} bytes, its header gives {expected}")
+
+    def _truncate(self, where: str) -> None:
+        self._cut_at = where
+        last = "" if self._last_s is None else f", last frame at {self._last_s:.6f} s"
+        self.truncated = (f"{self.path}: truncated log: {where}; the results cover the "
+                          f"{self.records} records read{last}")
+
+
+class _ByteStream(Protocol):
+    """What the readers below need of a file: the methods a plain and a gzip file share."""
+
+    def read(self, size: int = -1, /) -> bytes: ...
+    def readline(self, size: int = -1, /) -> bytes: ...
+    def tell(self) -> int: ...
+    def close(self) -> None: ...
+
+
+class _Lines:
+    """A text log's lines, from its bytes: counts them and holds back a cut last line.
+
+    python-can's text readers only iterate their file. Reading bytes keeps the position
+    for the progress bar and the line number for errors; a last line without its newline
+    (the file was cut mid-line) is not handed on (the reader would take a cut payload
+    for a short frame) and is reported in :attr:`cut`.
+    """
+
+    def __init__(self, raw: _ByteStream, path: Path, name: str) -> None:
+        self._raw = raw
+        self._path = path
+        self._format = name
+        self.number = 0  # of the line handed out last
+        self.cut: str | None = None
+
+    def __iter__(self) -> _Lines:
+        return self
+
+    def __next__(self) -> str:
+        data = self._raw.readline()
+        if not data:
+            raise StopIteration
+        self.number += 1
+        if not data.endswith(b"\n"):
+            self.cut = f"line {self.number} is cut off ({len(data)} bytes without its newline)"
+            raise StopIteration
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            msg = (f"{self._path}: line {self.number} is not text (byte {exc.start} of the "
+                   f"line: {exc.reason}); a binary log named as "
+                   f"{FORMAT_LABELS[self._format]}? Give --format")
+            raise ReplayError(msg) from None
+        return text[:-2] + "\n" if text.endswith("\r\n") else text
+
+    def close(self) -> None:
+        """Close the file."""
+        self._raw.close()
+
+
+def open_log(path: Path, fmt: str | None = None, *,
+             max_gap_s: float = MAX_GAP_S) -> LogMessages:
     """Iterate the messages of the log at ``path`` lazily, in file order.
 
     ``fmt`` overrides the suffix. Every failure of the file or the reader is a
-    :class:`ReplayError` with one line naming the file (and the record it failed at).
+    :class:`ReplayError` with one line naming the file and the line (text formats) or
+    record it failed at: a corrupt record, a timestamp that is not a number or jumps more
+    than ``max_gap_s`` (s) forward. A log that ends early is not an error: see
+    :attr:`LogMessages.truncated`.
     """
     if not path.exists():
         raise ReplayError(f"{path}: no such file")
@@ -130,41 +308,77 @@ def open_log(path: Path, fmt: str | None = None) -> Iterator[can.Message]:
     if path.stat().st_size == 0:
         raise ReplayError(f"{path}: empty file")
     name = log_format(path, fmt)
+    if name in _MAGIC and path.suffix.lower() != ".gz":
+        with path.open("rb") as f:
+            head = f.read(max(len(m) for m in _MAGIC[name]))
+        if not head.startswith(_MAGIC[name]):
+            msg = (f"{path}: not a {FORMAT_LABELS[name]} file (it begins with {head[:8]!r}, "
+                   f"not {_MAGIC[name][0]!r}); another format? Give --format")
+            raise ReplayError(msg)
     if name == "mf4" and importlib.util.find_spec("asammdf") is None:
-        raise ReplayError(f"{path}: reading MF4 needs asammdf (pip install asammdf)")
+        msg = f"{path}: reading MF4 needs asammdf: pip install 'asr-gateway[logs]'"
+        raise ReplayError(msg)
     gz = path.suffix.lower() == ".gz"
     if gz and name not in _TEXT_FORMATS | _BINARY_FORMATS:
         raise ReplayError(f"{path}: python-can cannot read a gzip-compressed {name} log")
+    return _open_reader(path, name, gz=gz, max_gap_s=max_gap_s)
+
+
+def _open_reader(path: Path, name: str, *, gz: bool, max_gap_s: float) -> LogMessages:
+    raw: _ByteStream | None = None
+    lines: _Lines | None = None
+    position: Callable[[], int] | None = None
     try:
-        if fmt is None:
-            reader = can.LogReader(path)
-        elif gz:
-            stream = gzip.open(path, "rt" if name in _TEXT_FORMATS else "rb")  # noqa: SIM115 - the reader closes it
-            reader = READERS[name](stream)
+        if name in _TEXT_FORMATS | _BINARY_FORMATS:
+            disk: IO[bytes] = path.open("rb")
+            raw = _Closing(gzip.GzipFile(fileobj=disk, mode="rb"), disk) if gz else disk
+            position = disk.tell
+            if name in _TEXT_FORMATS:
+                lines = _Lines(raw, path, name)
+                reader = READERS[name](lines)
+            else:
+                reader = READERS[name](raw)
         else:
             reader = READERS[name](path)
+    except ReplayError:
+        if raw is not None:
+            raw.close()
+        raise
     except Exception as exc:  # noqa: BLE001 - python-can's readers raise anything on a bad header
-        raise ReplayError(f"{path}: cannot open as {name}: {_reason(exc)}") from None
-    return _messages(path, name, reader)
+        if raw is not None:
+            raw.close()
+        where = f" at line {lines.number}" if lines is not None and lines.number else ""
+        msg = f"{path}: cannot open as {FORMAT_LABELS[name]}{where}: {_reason(exc)}"
+        raise ReplayError(msg) from None
+    return LogMessages(path, name, reader, position=position, lines=lines,
+                       max_gap_s=max_gap_s)
 
 
-def _messages(path: Path, name: str, reader: Any) -> Iterator[can.Message]:
-    count = 0
-    with reader:
-        it = iter(reader)
-        while True:
-            try:
-                msg = next(it)
-            except StopIteration:
-                break
-            except Exception as exc:  # noqa: BLE001 - a corrupt record raises whatever its parser hits
-                msg = (f"{path}: corrupt {name} log at record {count + 1} "
-                       f"(after {count} good ones): {_reason(exc)}")
-                raise ReplayError(msg) from None
-            count += 1
-            yield msg
-    if count == 0:
-        raise ReplayError(f"{path}: no CAN frames in the log")
+class _Closing(io.RawIOBase):
+    """A gzip stream that also closes the file under it (GzipFile(fileobj=) leaves it open)."""
+
+    def __init__(self, stream: _ByteStream, disk: _ByteStream) -> None:
+        super().__init__()
+        self._stream = stream
+        self._disk = disk
+        self.name = getattr(disk, "name", "")
+
+    def readable(self) -> bool:
+        return True
+
+    def readline(self, size: int | None = -1) -> bytes:
+        return self._stream.readline(-1 if size is None else size)
+
+    def read(self, size: int | None = -1) -> bytes:
+        return self._stream.read(-1 if size is None else size)
+
+    def tell(self) -> int:
+        return self._stream.tell()
+
+    def close(self) -> None:
+        self._stream.close()
+        self._disk.close()
+        super().close()
 
 
 def _reason(exc: BaseException) -> str:
@@ -173,13 +387,19 @@ def _reason(exc: BaseException) -> str:
 
 
 def replay(node: GatewayNode, messages: Iterable[can.Message], sink: ReplaySink, *,
-           channel: str | None = None, codec: Codec | None = None) -> ReplayStats:
+           channel: str | None = None, codec: Codec | None = None,
+           start_s: float | None = None,
+           tap: Callable[[can.Message], None] | None = None) -> ReplayStats:
     """Feed ``messages`` (timestamps in s) to ``node`` on its grid; report to ``sink``.
 
     ``channel`` selects one bus (see the module notes). ``codec`` decodes the accepted
     frames once more, statelessly, for the inputs of each cycle's row (default: the
-    project's DBC). Returns the counts; a frame stamped before its predecessor is judged
-    at the newest time the node has seen (the node's rule) and counted.
+    project's DBC). ``start_s`` (s) places the grid (default: the first frame's time; it
+    should not be later than that). ``tap`` sees every frame the channel selection kept,
+    in log order, before the node does (``--compare`` takes the recorded gateway frames
+    from it). Returns the counts; a frame stamped before its predecessor is judged at the
+    newest time the node has seen (the node's rule) and counted. When ``messages`` is a
+    :class:`LogMessages` that ended early, :attr:`ReplayStats.truncated` says where.
     """
     codec = codec if codec is not None else Codec()
     accepted = node.accepted_ids
@@ -200,9 +420,11 @@ def replay(node: GatewayNode, messages: Iterable[can.Message], sink: ReplaySink,
             elif stats.last_s is not None and at_s < stats.last_s:
                 stats.backwards += 1
             stats.last_s = at_s if stats.last_s is None else max(stats.last_s, at_s)
+            if tap is not None:
+                tap(msg)
             yield at_s, msg
 
-    for event in run_on_grid(node, timed()):
+    for event in run_on_grid(node, timed(), start_s=start_s):
         step, msg = event.step, event.msg
         for sent in step.frames:
             sink.on_sent(step.now_s, sent)
@@ -224,6 +446,8 @@ def replay(node: GatewayNode, messages: Iterable[can.Message], sink: ReplaySink,
                                 step.rejected.kind.name)] += 1
             else:
                 _remember(codec, msg, inputs)
+    if isinstance(messages, LogMessages):
+        stats.truncated = messages.truncated
     return stats
 
 

@@ -17,14 +17,18 @@ from gateway.sim.scenarios import SCENARIOS
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "deploy" / "gateway.toml"
 SIM_EXTRA = ("numpy", "scipy", "matplotlib")
-SUBCOMMANDS = ("check-config", "demo", "map", "replay", "run", "sim", "vehicle")
+SUBCOMMANDS = ("check-config", "demo", "map", "replay", "run", "sim", "validate", "vehicle")
 # A fresh interpreter importing the CLI and the service takes about 1 s on this machine.
 SUBPROCESS_TIMEOUT_S = 60.0
 
 # Imports the service's modules, builds every parser and renders every help text (what
 # `asr-gateway [COMMAND] --help` does), then names the modules of the extra it loaded.
+# asammdf (the `logs` extra) is blocked first: python-can imports its MF4 backend, and with
+# it numpy, at `import can` whenever asammdf is installed, as it is in the dev venv; the
+# base install that the service runs on has no asammdf (tests/commands/test_base_install.py).
 _IMPORT_PROBE = """
 import argparse, importlib, importlib.util, json, sys
+sys.modules["asammdf"] = None
 for name in ("gateway.cli", "gateway.commands.run_cmd", "gateway.service.runner",
              "gateway.node"):
     if name != "gateway.node" or importlib.util.find_spec(name) is not None:

@@ -19,6 +19,7 @@ import pytest
 
 from gateway.config.reference import reference_markdown
 from gateway.core import fault_table, intervention
+from gateway.replay.fleet import fleet_reference_markdown
 from gateway.replay.outputs import column_reference_markdown as replay_columns
 from gateway.service import events
 from gateway.sim.trace import column_reference_markdown
@@ -72,6 +73,11 @@ def test_trace_columns_are_documented_in_the_simulation_page() -> None:
 def test_replay_columns_are_documented() -> None:
     """The replay.csv column reference generated from the writer is on the replay page."""
     _assert_block_in(replay_columns(), page("replay.md"), "docs/replay.md")
+
+
+def test_fleet_columns_are_documented() -> None:
+    """The fleet.csv column reference generated from the fleet engine is on the replay page."""
+    _assert_block_in(fleet_reference_markdown(), page("replay.md"), "docs/replay.md")
 
 
 def test_every_frame_has_its_dbc_row_in_the_frames_page() -> None:

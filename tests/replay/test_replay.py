@@ -49,20 +49,30 @@ REQUEST = AsrRequest(asr_request=True, msr_request=False, esp_intervention_activ
 FORMATS = ("log", "asc", "blf", "csv", "trc")
 
 
-def scenario_frames(offsets_s: tuple[float, ...] = OFFSETS_S) -> list[can.Message]:
+def scenario_frames(offsets_s: tuple[float, ...] = OFFSETS_S, *, with_gateway: bool = False,
+                    cfg: GatewayConfig | None = None, duration_s: float = DURATION_S,
+                    asr_s: tuple[float, float] = (ASR_FROM_S, ASR_TO_S)) -> list[can.Message]:
     """An ASR intervention at 30 % for 0.5 s under a 150 Nm demand, all through the codec.
 
+    ``duration_s`` and ``asr_s`` (from, to) move the end of the log and the intervention.
+
     Recorded as on a car: the inverter's actual torque follows the gateway's latest
-    command one frame later (a recording node on the same grid), so the monitor is content.
+    command one frame later (a recording node on the same grid, with ``cfg``), so the
+    monitor is content. ``with_gateway``: the log holds the recording node's own frames
+    too, stamped when it sent them (as a logger on the bus records them).
     """
     tx = Transmitter(CODEC)
-    recorder = GatewayNode(GatewayConfig(), CODEC)
+    recorder = GatewayNode(cfg if cfg is not None else GatewayConfig(), CODEC)
     command_id = CODEC.frame_id(InverterCommand)
     actual_nm = 0.0
+    out: list[can.Message] = []
 
     def follow(step: NodeStep) -> None:
         nonlocal actual_nm
         for sent in step.frames:
+            if with_gateway:
+                sent.channel = "vcan0"
+                out.append(sent)
             if sent.arbitration_id == command_id:
                 decoded = CODEC.decode(sent)
                 assert isinstance(decoded, Decoded)
@@ -72,11 +82,11 @@ def scenario_frames(offsets_s: tuple[float, ...] = OFFSETS_S) -> list[can.Messag
 
     first = can.Message(timestamp=0.0, arbitration_id=UNKNOWN_ID, is_extended_id=False,
                         data=bytes(8), channel="vcan0")
-    out = [first]
-    for k in range(round(DURATION_S / PERIOD_S)):
+    out.append(first)
+    for k in range(round(duration_s / PERIOD_S)):
         t = k * PERIOD_S
         follow(recorder.cycle(t, k))
-        request = REQUEST if ASR_FROM_S <= t < ASR_TO_S else NO_REQUEST
+        request = REQUEST if asr_s[0] <= t < asr_s[1] else NO_REQUEST
         frames: list[Frame] = [
             request,
             VcuDemand(DriveDirection.FORWARD, brake_pedal_pressed=False,
@@ -280,9 +290,9 @@ def _corrupt_candump(path: Path) -> Path:
 
 @pytest.mark.parametrize(("make", "expected"), [
     (lambda p: p / "missing.log", "no such file"),
-    (lambda p: p, "is a directory"),
+    (lambda p: p, "no log files in the directory"),  # a directory is a fleet: of none
     (lambda p: (p / "empty.log").touch() or p / "empty.log", "empty file"),
-    (lambda p: _corrupt_candump(p / "bad.log"), "record 11"),
+    (lambda p: _corrupt_candump(p / "bad.log"), "line 11"),
     (lambda p: (p / "x.bin").write_bytes(b"\x00\x01") and p / "x.bin", "unknown log format"),
 ])
 def test_bad_input_is_one_line_naming_the_file_and_exit_2(

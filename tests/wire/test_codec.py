@@ -257,7 +257,8 @@ def test_a_counter_that_jumps_is_judged_against_the_last_accepted_one() -> None:
         counter = (3 + 5 * k) % 16
         result = rx.receive(asr_at(counter))
         if 1 <= (counter - last) % 16 <= 2:
-            last = decoded_of(result).counter
+            assert decoded_of(result).counter == counter
+            last = counter
             taken.append(counter)
         else:
             kinds.add(error_of(result).kind)

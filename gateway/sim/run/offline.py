@@ -26,6 +26,14 @@ the gateway, as if its receive path for them were cut. The gateway then cannot h
 any request. It reports no acknowledge, and the ESP goes to its degraded state
 (brake-only traction control).
 
+Recording (``bus_log``, ``asr-gateway sim --bus-log FILE``): every frame of the closed
+loop goes to a :class:`~gateway.transport.logfile.BusLog` at the simulation's time (s from
+the start of the run, settle phase included): the partner frames the gateway receives
+(as received, ``Rx``), the vehicle's other frames (encoded for the log only, as the
+real-time vehicle process sends them on its bus) and every frame the gateway sends
+(``Tx``), in the order they cross. Under ``--no-asr`` the ESP's ``ASR`` frames are not on
+the gateway's bus and not in the log, so a replay of the log sees what the gateway saw.
+
 :func:`run_frames` is the open-loop form: a fixed, timed frame sequence (a recorded log,
 a test's script) through a node, with the cycles on its grid.
 """
@@ -51,7 +59,8 @@ from gateway.sim.scenarios.base import (
     all_passed,
 )
 from gateway.sim.trace import TraceRecorder
-from gateway.wire.codec import Codec, Receiver, Transmitter
+from gateway.transport.logfile import BusLog
+from gateway.wire.codec import Codec, EncodeError, Receiver, Transmitter
 from gateway.wire.frames import AsrRequest
 
 DEFAULT_GATEWAY_PHASE_S = 0.005
@@ -70,6 +79,8 @@ class RunResult:
     physics_steps: int
     vehicle: SimVehicle
     gateway: GatewayNode
+    # Vehicle frames left out of the bus log: outside their DBC range (never a gateway frame)
+    bus_log_skipped: int = 0
 
     @property
     def passed(self) -> bool:
@@ -91,10 +102,14 @@ def run_offline(
     yaw_controller: YawController | None = None,
     gateway_phase_s: float = DEFAULT_GATEWAY_PHASE_S,
     clock: Callable[[], float] = time.perf_counter,
+    bus_log: BusLog | None = None,
+    duration_s: float | None = None,
 ) -> RunResult:
     """Run ``scenario`` closed loop with the gateway node; return the judged result.
 
-    ``clock`` measures the wall time only; the simulation never reads it.
+    ``clock`` measures the wall time only; the simulation never reads it. ``bus_log``
+    records every frame (see the module notes); the caller closes it. ``duration_s``
+    (s of scenario time) ends the run early; the criteria then judge the shorter trace.
     """
     params = params or default_vehicle_params()
     cfg = cfg or GatewayConfig()
@@ -107,8 +122,12 @@ def run_offline(
     trace = TraceRecorder()
     phase = round(gateway_phase_s / PHYSICS_DT_S) % ECU_CYCLE_STEPS
 
+    skipped = 0
+
     def deliver(messages: Iterable[can.Message], now_s: float) -> None:
         for msg in messages:
+            if bus_log is not None:
+                bus_log.record(msg, now_s, is_rx=False)
             vehicle.receive(v_rx.receive(msg), now_s)
 
     start = clock()
@@ -122,15 +141,25 @@ def run_offline(
         if slot == 0:
             for frame in vehicle.ecu_cycle(now_s):
                 if not isinstance(frame, receives):
-                    continue  # no receiver on the in-memory bus
+                    # No receiver on the in-memory bus: encoded only for the log.
+                    if bus_log is not None:
+                        try:
+                            bus_log.record(v_tx.encode(frame), now_s, is_rx=True)
+                        except EncodeError:
+                            skipped += 1
+                    continue
                 if not options.asr and isinstance(frame, AsrRequest):
                     continue  # --no-asr: the gateway never gets the ESP's requests
                 msg = v_tx.encode(frame)
                 msg.timestamp = now_s
+                if bus_log is not None:
+                    bus_log.record(msg, now_s, is_rx=True)
                 deliver(gateway.on_message(msg, now_s).frames, now_s)
             if vehicle.scenario_time(now_s) >= 0.0:
                 trace.append(vehicle.trace_row(now_s))
                 if vehicle.finished(now_s):
+                    break
+                if duration_s is not None and vehicle.scenario_time(now_s) >= duration_s:
                     break
         if slot == phase:
             deliver(gateway.cycle(now_s, cycle).frames, now_s)
@@ -138,7 +167,7 @@ def run_offline(
     wall = clock() - start
     criteria = scenario.evaluate(trace.arrays(), setup, params)
     return RunResult(scenario, setup, trace, criteria, k * PHYSICS_DT_S, wall, k, vehicle,
-                     gateway)
+                     gateway, skipped)
 
 
 def run_frames(

@@ -27,6 +27,12 @@ t = 0. Then the scenario starts. The wait is bounded by ``connect_timeout_s``.
 
 ``--no-asr``: the ESP's ``ASR`` frames are not put on the bus (see
 :mod:`gateway.sim.run.offline`).
+
+Recording (``bus_log``): every frame the vehicle sends (``Rx``: the gateway's partners)
+and every frame it receives from the gateway (``Tx``), on the vehicle's monotonic clock in
+s from the start of the connect phase: the bus's own timing, which is the simulation's
+time plus the connect phase and the stalls the grid was moved by. A received frame is
+stamped when it is drained (within a physics step of its arrival).
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ from gateway.sim.ecus.vehicle import ECU_CYCLE_S, ECU_CYCLE_STEPS, PHYSICS_DT_S,
 from gateway.sim.params import VehicleParams
 from gateway.sim.scenarios.base import Criterion, Scenario, ScenarioOptions, ScenarioSetup
 from gateway.sim.trace import TraceRecorder
+from gateway.transport.logfile import BusLog
 from gateway.wire.codec import Codec, EncodeError, Receiver, Transmitter
 from gateway.wire.decode_result import DecodeError
 from gateway.wire.frames import (
@@ -147,8 +154,11 @@ class _Link:
     """The vehicle's side of the bus: encode and send, drain and decode."""
 
     def __init__(self, bus: can.BusABC, codec: Codec, stats: PacingStats, *,
-                 send_asr: bool, clock: Callable[[], float] = time.monotonic) -> None:
+                 send_asr: bool, clock: Callable[[], float] = time.monotonic,
+                 bus_log: BusLog | None = None) -> None:
         self.bus = bus
+        self.bus_log = bus_log
+        self._log_start_s = clock()
         self._tx = Transmitter(codec)
         self._rx = Receiver(codec)
         self._stats = stats
@@ -168,10 +178,14 @@ class _Link:
                 continue
             last[kind] = now
             try:
-                self.bus.send(self._tx.encode(frame), timeout=0.0)
+                msg = self._tx.encode(frame)
+                self.bus.send(msg, timeout=0.0)
                 self._stats.frames_sent += 1
             except (can.CanError, EncodeError, OSError):
                 self._stats.send_errors += 1
+                continue
+            if self.bus_log is not None:
+                self.bus_log.record(msg, self._clock() - self._log_start_s, is_rx=True)
 
     def drain(self, vehicle: SimVehicle, now_s: float) -> None:
         while True:
@@ -179,6 +193,8 @@ class _Link:
             if msg is None:
                 return
             self._stats.frames_received += 1
+            if self.bus_log is not None:
+                self.bus_log.record(msg, self._clock() - self._log_start_s, is_rx=False)
             result = self._rx.receive(msg)
             if isinstance(result, DecodeError):
                 self._stats.rx_errors += 1
@@ -241,17 +257,19 @@ def run_realtime(
     stop_requested: Callable[[], bool] = lambda: False,
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
+    bus_log: BusLog | None = None,
 ) -> RealtimeResult:
     """Run ``scenario`` against the gateway on ``bus`` in real time.
 
-    ``duration_s`` caps the scenario time. Raises :class:`GatewayNotFoundError` when the
+    ``duration_s`` caps the scenario time. ``bus_log`` records the bus (module notes);
+    the caller closes it. Raises :class:`GatewayNotFoundError` when the
     gateway does not answer within ``connect_timeout_s``.
     """
     setup = scenario.setup(options, params)
     codec = Codec()
     vehicle = SimVehicle(params, cfg.speed_torque_map, setup)
     stats = PacingStats()
-    link = _Link(bus, codec, stats, send_asr=options.asr, clock=clock)
+    link = _Link(bus, codec, stats, send_asr=options.asr, clock=clock, bus_log=bus_log)
     trace = TraceRecorder()
 
     stats.connect_s = _connect(link, vehicle, connect_timeout_s,
