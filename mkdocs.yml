@@ -13,6 +13,7 @@ nav:
   - Adaptation core: core.md
   - Service and operations: service.md
   - CAN bus: bus.md
+  - Telemetry (MQTT): telemetry.md
   - Log replay: replay.md
   - Simulation: simulation.md
   - Vehicle models: vehicle-models.md

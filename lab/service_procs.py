@@ -18,7 +18,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -112,18 +112,19 @@ class ServiceProcess:
 
     The environment is this process's without the systemd variables (``NOTIFY_SOCKET``,
     ``WATCHDOG_USEC``), plus ``env``; ``argv_prefix`` runs the command under another one
-    (``unshare``, ``nice``). The process gets its unit's scheduling, as systemd would
-    give it, where that is permitted (``scheduling`` says what it got).
+    (``unshare``, ``nice``); ``args`` are more options of ``run`` (``--record FILE``).
+    The process gets its unit's scheduling, as systemd would give it, where that is
+    permitted (``scheduling`` says what it got).
     """
 
     def __init__(self, config: Path, *, env: Mapping[str, str] | None = None,
-                 argv_prefix: list[str] | None = None) -> None:
+                 argv_prefix: list[str] | None = None, args: Sequence[str] = ()) -> None:
         full_env = dict(os.environ)
         full_env.pop("NOTIFY_SOCKET", None)
         full_env.pop("WATCHDOG_USEC", None)
         full_env.update(env or {})
         cmd = [*(argv_prefix or []), sys.executable, "-m", "gateway.cli", "run",
-               "--config", str(config)]
+               "--config", str(config), *args]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, env=full_env, cwd=REPO)
         try:
@@ -246,7 +247,7 @@ class ServiceProcess:
 
 
 def start_gateway(config_path: Path, *, env: Mapping[str, str] | None = None,
-                  argv_prefix: list[str] | None = None,
+                  argv_prefix: list[str] | None = None, args: Sequence[str] = (),
                   ready_timeout_s: float | None = START_TIMEOUT_S) -> ServiceProcess:
     """Start ``asr-gateway run --config config_path``; wait (s) until it logs gateway.ready.
 
@@ -254,7 +255,7 @@ def start_gateway(config_path: Path, *, env: Mapping[str, str] | None = None,
 
     :raises GatewayProcessError: when it exits or is not ready in time (it is stopped)
     """
-    service = ServiceProcess(config_path, env=env, argv_prefix=argv_prefix)
+    service = ServiceProcess(config_path, env=env, argv_prefix=argv_prefix, args=args)
     if ready_timeout_s is not None:
         try:
             service.wait_event("gateway.ready", ready_timeout_s)

@@ -7,11 +7,13 @@ generated from the pydantic models so that it cannot drift from them.
 from __future__ import annotations
 
 import argparse
+import stat
 import sys
 from pathlib import Path
 
 from gateway.config import ConfigError, GatewayConfig, load_config
 from gateway.config.reference import reference_markdown
+from gateway.service.telemetry.credentials import CredentialsError, read_credentials
 
 EXIT_CONFIG_ERROR = 2
 
@@ -24,7 +26,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         description=(
             "Validate a gateway TOML configuration file. Prints a short summary and exits 0 "
             "when it is valid; prints each bad field with its value and the reason and "
-            "exits 2 when it is not."
+            "exits 2 when it is not. With MQTT telemetry enabled it also checks the files the "
+            "[mqtt] section names: the credentials file must exist, hold a username and a "
+            "password, and not be readable by other users; the TLS files must be readable."
         ),
     )
     p.add_argument("file", type=Path, nargs="?",
@@ -58,10 +62,54 @@ def summary(cfg: GatewayConfig) -> str:
          f"slow-path tau {a.slow_path_time_constant_s:g} s, "
          f"recovery {a.recovery_rate_nm_per_s:g} Nm/s"),
         f"  monitor:    {cfg.monitor.tolerance_nm:g} Nm for {cfg.monitor.debounce_s * 1e3:g} ms",
-        f"  mqtt:       {'enabled' if cfg.mqtt.enabled else 'disabled'}",
+        f"  mqtt:       {_mqtt_summary(cfg)}",
         f"  logging:    {cfg.logging.level}, format {cfg.logging.format}",
     ]
     return "\n".join(lines)
+
+
+def _mqtt_summary(cfg: GatewayConfig) -> str:
+    q = cfg.mqtt
+    if not q.enabled:
+        return "disabled"
+    security = ("TLS" + (" with client certificate" if q.client_cert_file else "")
+                if q.ca_file else "plain TCP")
+    auth = "credentials file" if q.credentials_file else "anonymous"
+    return (f"{q.host}:{q.port} as {q.topic_prefix}/{q.vehicle_id}, {security}, {auth}, "
+            f"state {q.state_rate_hz:g} Hz")
+
+
+def mqtt_file_problems(cfg: GatewayConfig) -> list[str]:
+    """Problems with the files the enabled ``[mqtt]`` section names (none when disabled).
+
+    The credentials file must be usable and not readable by others; the client key must
+    not be readable by others either; the CA and certificate files must be readable.
+    """
+    q = cfg.mqtt
+    if not q.enabled:
+        return []
+    problems = []
+    if q.credentials_file:
+        try:
+            read_credentials(Path(q.credentials_file))
+        except CredentialsError as exc:
+            problems.append(str(exc))
+    for name in ("ca_file", "client_cert_file", "client_key_file"):
+        value: str = getattr(q, name)
+        if not value:
+            continue
+        path = Path(value)
+        try:
+            mode = path.stat().st_mode
+            with path.open("rb"):
+                pass
+        except OSError as exc:
+            problems.append(f"mqtt.{name}: cannot read {path}: {exc.strerror or exc}")
+            continue
+        if name == "client_key_file" and mode & (stat.S_IROTH | stat.S_IWOTH):
+            problems.append(f"mqtt.{name}: {path}: mode {stat.S_IMODE(mode):04o} lets every "
+                            f"user read the private key; run: chmod o-rw {path}")
+    return problems
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,6 +125,10 @@ def run(args: argparse.Namespace) -> int:
         cfg = load_config(path)
     except ConfigError as exc:
         print(exc.render(), file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    problems = mqtt_file_problems(cfg)
+    if problems:
+        print(ConfigError(path, problems).render(), file=sys.stderr)
         return EXIT_CONFIG_ERROR
     print(f"{path}: OK")
     print(summary(cfg))

@@ -354,25 +354,94 @@ class MonitorConfig(_Frozen):
         "an earlier, higher permissible torque")
 
 
+# A topic level may not hold the separator or the wildcards (MQTT 3.1.1, 4.7.1); NUL is
+# refused by every broker.
+_TOPIC_FORBIDDEN = "+#\0"
+# How long the gateway waits for the broker's CONNACK before it gives up on an attempt
+# and backs off: a broker that accepts TCP and then says nothing must not hold the
+# publisher longer than this.
+DEFAULT_CONNECT_TIMEOUT_S = 5.0
+
+
 class MqttConfig(_Frozen):
-    """Telemetry side channel; nothing received here can change a torque command."""
+    """Telemetry side channel: the gateway subscribes to nothing, so it cannot change control.
+
+    See docs/telemetry.md for the topics, the payloads and the reason for no subscriptions.
+    """
 
     enabled: bool = Field(default=False, description="publish telemetry over MQTT")
     host: str = Field("127.0.0.1", min_length=1, description="MQTT broker host")
-    port: Annotated[int, Field(ge=1, le=65535)] = Field(1883, description="MQTT broker port")
+    port: Annotated[int, Field(ge=1, le=65535)] = Field(
+        1883, description="MQTT broker port (8883 is the usual TLS port)")
     topic_prefix: str = Field(
         "asr-gateway", min_length=1, max_length=200,
         description="every topic starts with this prefix and a slash; no MQTT wildcards (+, #)")
-    publish_interval_s: Annotated[float, Field(ge=0.01, le=60.0)] = Field(
-        0.1, description="period of the telemetry messages")
+    vehicle_id: str = Field(
+        "vehicle-1", min_length=1, max_length=64,
+        description="the vehicle's topic level, <topic_prefix>/<vehicle_id>/...; also the "
+        "MQTT client id's suffix; no slash and no MQTT wildcards (+, #)")
+    state_rate_hz: Annotated[float, Field(ge=1.0, le=50.0, allow_inf_nan=False)] = Field(
+        10.0, description="rate of the state messages, Hz (1 to 50; health is 1 Hz, status "
+        "and events are sent on change)")
+    ca_file: str = Field(
+        "", description="PEM file of the CA that signed the broker's certificate; set, the "
+        "connection uses TLS and checks the broker's name; empty: plain TCP")
+    client_cert_file: str = Field(
+        "", description="PEM client certificate for brokers that require one (needs "
+        "client_key_file and ca_file); empty: none")
+    client_key_file: str = Field(
+        "", description="PEM private key of client_cert_file; empty: none")
+    credentials_file: str = Field(
+        "", description="file with the MQTT username on its first line and the password "
+        "on its second; must not be readable by others (check-config refuses it); empty: "
+        "connect without credentials")
+    event_queue_max: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        1000, description="events held while the broker is unreachable, published oldest "
+        "first once it is back; beyond this the oldest are dropped and counted")
+    reconnect_initial_s: Annotated[float, Field(ge=0.05, le=60.0, allow_inf_nan=False)] = Field(
+        0.5, description="first wait before a reconnect; each failed attempt doubles it, "
+        "with random jitter, up to reconnect_max_s")
+    reconnect_max_s: Annotated[float, Field(ge=0.1, le=600.0, allow_inf_nan=False)] = Field(
+        30.0, description="longest wait between reconnect attempts; must not be below "
+        "reconnect_initial_s")
+    connect_timeout_s: Annotated[float, Field(ge=0.5, le=60.0, allow_inf_nan=False)] = Field(
+        DEFAULT_CONNECT_TIMEOUT_S, description="how long an attempt waits for the broker to "
+        "accept the connection, and a publish for its acknowledgement")
+    keepalive_s: Annotated[int, Field(ge=5, le=3600)] = Field(
+        15, description="MQTT keep-alive: a broker that stops answering is noticed after "
+        "1.5 times this, and the Last Will is published that long after a crash")
 
     @field_validator("topic_prefix")
     @classmethod
     def _no_wildcards(cls, prefix: str) -> str:
-        if any(c in prefix for c in "+#\0"):
+        if any(c in prefix for c in _TOPIC_FORBIDDEN):
             msg = "must not contain the MQTT wildcards + or # (or NUL): it is a publish topic"
             raise ValueError(msg)
         return prefix
+
+    @field_validator("vehicle_id")
+    @classmethod
+    def _one_topic_level(cls, vehicle_id: str) -> str:
+        if any(c in vehicle_id for c in _TOPIC_FORBIDDEN + "/") or not vehicle_id.strip():
+            msg = ("must be one topic level: not blank, no slash, no MQTT wildcards + or # "
+                   "(or NUL)")
+            raise ValueError(msg)
+        return vehicle_id
+
+    @model_validator(mode="after")
+    def _tls_and_backoff_consistent(self) -> Self:
+        if bool(self.client_cert_file) != bool(self.client_key_file):
+            given = "client_cert_file" if self.client_cert_file else "client_key_file"
+            missing = "client_key_file" if self.client_cert_file else "client_cert_file"
+            raise FieldCheckError(missing, "", f"must be set together with {given}")
+        if self.client_cert_file and not self.ca_file:
+            raise FieldCheckError("ca_file", "", "a client certificate needs TLS: set ca_file "
+                                  "to the CA that signed the broker's certificate")
+        if self.reconnect_max_s < self.reconnect_initial_s:
+            raise FieldCheckError("reconnect_max_s", self.reconnect_max_s,
+                                  f"must not be below reconnect_initial_s "
+                                  f"({self.reconnect_initial_s:g})")
+        return self
 
 
 class LoggingConfig(_Frozen):

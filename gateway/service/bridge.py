@@ -61,7 +61,10 @@ from gateway.service.bus_supervisor import (
 )
 from gateway.service.cyclic import CyclicSchedule, Pacer
 from gateway.service.events import EventLog, TransitionFolder
+from gateway.service.recording import Recorder
 from gateway.service.sd_notify import NotifyError, SystemdNotifier
+from gateway.service.telemetry.feed import HealthCounters, TelemetryFeed
+from gateway.service.telemetry.publisher import MqttPublisher
 
 # READY=1 waits for a working bus, but not forever: after this the service reports ready
 # (with the bus fault in STATUS) so systemd does not kill a service that is doing its job,
@@ -82,6 +85,10 @@ PRE_TICK_RX_BUDGET_S = 0.001
 # queued): the frame is timed when it is queued. Longer than any queueing the bounded
 # queue allows at the DBC rates, far shorter than a clock step worth correcting.
 MAX_RECEIVE_AGE_S = 0.5
+# After the graceful stop's final frames the telemetry publisher gets this long to publish
+# status offline and disconnect; then it is cancelled. The unit's TimeoutStopSec (5 s)
+# covers the ramp (at most 2 s), this and the exit.
+TELEMETRY_CLOSE_S = 1.0
 
 
 def receive_time_s(stamp: float, now_s: float, wall_now_s: float) -> float:
@@ -130,8 +137,17 @@ class Bridge:
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
         ready_grace_s: float = READY_GRACE_S,
+        recorder: Recorder | None = None,
+        publisher: MqttPublisher | None = None,
     ) -> None:
         self.node = node
+        # Recording (optional): every received and sent frame goes to its bounded queue;
+        # its own thread writes the file, so the disk never holds up the loop.
+        self.recorder = recorder
+        # Telemetry (optional): the cycle and the receive path only feed its bounded
+        # queues; the publisher is a task of its own that alone awaits the broker.
+        self.publisher = publisher
+        self._telemetry: TelemetryFeed | None = publisher.feed if publisher else None
         self._log = log
         self._describe = describe
         self._notifier = notifier or SystemdNotifier({})
@@ -194,9 +210,16 @@ class Bridge:
                 bus_task = tg.create_task(self._sup.run(), name="bus")
                 rx_task = tg.create_task(self._rx_loop(), name="rx")
                 cyclic = tg.create_task(self._cyclic_loop(), name="cyclic")
+                publisher = self.publisher
+                telemetry_task = (tg.create_task(publisher.run(), name="telemetry")
+                                  if publisher is not None else None)
                 await cyclic
                 rx_task.cancel()
                 bus_task.cancel()
+                if telemetry_task is not None and publisher is not None:
+                    publisher.request_close()
+                    await asyncio.wait({telemetry_task}, timeout=TELEMETRY_CLOSE_S)
+                    telemetry_task.cancel()
         finally:
             await self._sup.close()
             self._notifier.close()
@@ -205,6 +228,8 @@ class Bridge:
 
     def _on_frame(self, msg: can.Message) -> None:
         """Queue a received data frame with its receive time (reader callback, on the loop)."""
+        if self.recorder is not None:
+            self.recorder.received(msg)
         received_s = receive_time_s(msg.timestamp, self._clock(), self._wall_clock())
         if len(self._rxq) == RX_QUEUE_MAX_FRAMES:
             self._rx_dropped += 1  # the deque drops the oldest
@@ -248,6 +273,8 @@ class Bridge:
     def _apply(self, msg: can.Message, received_s: float) -> None:
         """Hand one received frame to the node at its receive time; send what it returns."""
         step = self.node.on_message(msg, received_s)
+        if self._telemetry is not None:
+            self._telemetry.on_frame(msg.arbitration_id)
         rejected = step.rejected
         if rejected is not None:
             self._log.limited("warning", ev.RX_REJECTED,
@@ -290,6 +317,9 @@ class Bridge:
         now_s = step.now_s
         self._log_core_events(out, now_s)
         self._send(step)
+        feed = self._telemetry
+        if feed is not None and feed.on_cycle(out, now_s, wake_s, self._wall_clock()):
+            feed.health(self._health_counters(sched), now_s, self._wall_clock())
         if step.final:
             self._stopped(out, now_s)
             return True
@@ -306,6 +336,14 @@ class Bridge:
                               skipped=step_next.skipped, overruns=sched.overruns,
                               skipped_total=sched.skipped)
         return False
+
+    def _health_counters(self, sched: CyclicSchedule) -> HealthCounters:
+        sup = self._sup
+        c = self.node.counters
+        return HealthCounters(
+            cycles=c.cycles, cycle_overruns=sched.overruns, cycles_skipped=sched.skipped,
+            bus_up=sup.healthy, bus_episodes=sup.episode, bus_error_frames=sup.error_frames,
+            rx_frames=c.rx_frames, rx_errors=c.rx_errors, rx_dropped=self._rx_dropped)
 
     def _stopped(self, out: CoreOutput, now_s: float) -> None:
         """Log how the graceful stop ended, once it has sent its final frames."""
@@ -327,6 +365,8 @@ class Bridge:
         for msg in step.frames:
             if not self._sup.send(msg):
                 self.node.send_failed(msg)
+            elif self.recorder is not None:
+                self.recorder.sent(msg)
 
     # --- systemd and logs -----------------------------------------------------------
 
@@ -404,3 +444,5 @@ class Bridge:
         if folded:
             fields["folded"] = folded
         self._log.emit(level, name, **fields)
+        if self._telemetry is not None and isinstance(item, CoreEvent):
+            self._telemetry.on_event(item, folded, self._wall_clock())

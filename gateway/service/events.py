@@ -38,13 +38,26 @@ SHUTDOWN_STARTED: Final = "shutdown.started"  # the core began its graceful-stop
 SHUTDOWN_COMPLETE: Final = "shutdown.complete"  # the core reached the safe state
 BUS_ERROR_FRAME: Final = "bus.error_frame"  # the controller reported an error (rate-limited)
 RX_OVERFLOW: Final = "rx.overflow"  # the receive queue was full: oldest frames dropped
+RECORDING_STARTED: Final = "recording.started"  # run --record: the first file is open
+RECORDING_FAILED: Final = "recording.failed"  # a write error ended the recording (once)
+RECORDING_STOPPED: Final = "recording.stopped"  # the service stopped: files, frames, drops
+MQTT_UP: Final = "mqtt.up"  # connected (after start, or after an outage)
+MQTT_DOWN: Final = "mqtt.down"  # an outage began: cannot connect, or the connection broke
+MQTT_RETRY: Final = "mqtt.retry"  # another attempt of the same outage failed (debug)
+MQTT_CLOSED: Final = "mqtt.closed"  # the service stopped: offline published, disconnected
+TELEMETRY_ENCODE_FAILED: Final = "telemetry.encode_failed"  # a payload could not be built
+TELEMETRY_FAILED: Final = "telemetry.failed"  # the publisher ended on a defect; control goes on
+
+RECORDING_EVENTS: Final = (RECORDING_STARTED, RECORDING_FAILED, RECORDING_STOPPED)
+TELEMETRY_EVENTS: Final = (MQTT_UP, MQTT_DOWN, MQTT_RETRY, MQTT_CLOSED, TELEMETRY_ENCODE_FAILED,
+                           TELEMETRY_FAILED)
 
 ALL_EVENTS: Final = (
     GATEWAY_STARTED, GATEWAY_READY, GATEWAY_STOPPING, GATEWAY_STOPPED, BUS_UP, BUS_DOWN,
     BUS_RETRY, INTERVENTION_START, INTERVENTION_END, FAULT_RAISED, FAULT_CLEARED,
     MONITOR_TRIP, CYCLE_OVERRUN, RX_REJECTED, NOTIFY_FAILED, ENCODE_FAILED, INTERVENTION_STATE,
     MONITOR_POWER_STAGE_OFF, CLOCK_FAULT, SHUTDOWN_STARTED, SHUTDOWN_COMPLETE, BUS_ERROR_FRAME,
-    RX_OVERFLOW,
+    RX_OVERFLOW, *RECORDING_EVENTS, *TELEMETRY_EVENTS,
 )
 
 # State changes that an attacker (alternating replays) or a marginal signal can make flap:

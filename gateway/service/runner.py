@@ -20,7 +20,10 @@ from gateway.service import events as ev
 from gateway.service.bridge import Bridge
 from gateway.service.events import EventLog, describe_core_event
 from gateway.service.logs import RateLimiter, get_logger
+from gateway.service.recording import RecordingOptions, service_recorder, stop_recorder
 from gateway.service.sd_notify import SystemdNotifier, watchdog_settings
+from gateway.service.telemetry.feed import TelemetryFeed
+from gateway.service.telemetry.publisher import ClientFactory, MqttPublisher, aiomqtt_client
 from gateway.transport.bus import open_bus
 from gateway.wire.codec import Codec
 
@@ -36,6 +39,7 @@ def build_bridge(
     bus_factory: Callable[[], can.BusABC] | None = None,
     clock: Callable[[], float] = time.monotonic,
     wall_clock: Callable[[], float] = time.time,
+    mqtt_client_factory: ClientFactory = aiomqtt_client,
 ) -> tuple[Bridge, EventLog]:
     """Build the bridge for ``cfg``: node, bus factory, notifier and watchdog from ``env``.
 
@@ -43,13 +47,17 @@ def build_bridge(
     kernel drops every other frame).
 
     ``clock`` (monotonic s) and ``wall_clock`` (s, the clock of receive stamps) are the
-    system's; tests pass virtual ones.
+    system's; tests pass virtual ones. With ``mqtt.enabled`` the bridge gets a telemetry
+    publisher whose clients ``mqtt_client_factory`` builds (aiomqtt's; tests pass fakes).
     """
     node = GatewayNode(cfg, Codec())
     factory = bus_factory or functools.partial(open_bus, cfg.can,
                                                receive_ids=node.accepted_ids)
     log = EventLog(get_logger("gateway.service"), RateLimiter(RATE_LIMIT_INTERVAL_S).allow)
     wd = watchdog_settings(env, os.getpid())
+    publisher = (MqttPublisher(cfg.mqtt, TelemetryFeed(cfg.mqtt, node.accepted_ids), log,
+                               client_factory=mqtt_client_factory, clock=clock)
+                 if cfg.mqtt.enabled else None)
     bridge = Bridge(
         node,
         factory,
@@ -59,13 +67,21 @@ def build_bridge(
         watchdog_interval_s=wd.ping_interval_s if wd is not None else None,
         clock=clock,
         wall_clock=wall_clock,
+        publisher=publisher,
     )
     return bridge, log
 
 
-async def serve(cfg: GatewayConfig, config_path: Path, env: Mapping[str, str]) -> int:
-    """Run the gateway until a stop signal has been handled; return the exit code (0)."""
+async def serve(cfg: GatewayConfig, config_path: Path, env: Mapping[str, str],
+                recording: RecordingOptions | None = None) -> int:
+    """Run the gateway until a stop signal has been handled; return the exit code (0).
+
+    ``recording`` (``--record``): the bus traffic also goes to rotating log files.
+    """
     bridge, log = build_bridge(cfg, env)
+    if recording is not None:
+        bridge.recorder = service_recorder(recording, cfg.can, log)
+        bridge.recorder.start()
     # Everything allocated so far (modules, the DBC, pydantic models) lives until exit:
     # moving it out of the collector's reach keeps full collections short, so they do not
     # delay a 10 ms cycle.
@@ -84,4 +100,6 @@ async def serve(cfg: GatewayConfig, config_path: Path, env: Mapping[str, str]) -
     finally:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.remove_signal_handler(sig)
+        if bridge.recorder is not None:
+            stop_recorder(bridge.recorder, log)
     return 0

@@ -30,7 +30,8 @@ EXAMPLE = REPO / "deploy" / "gateway.toml"
 # What the wheel is built from (pyproject.toml's [tool.hatch.build] and its readme).
 BUILD_INPUTS = ("pyproject.toml", "README.md", "gateway", "dbc")
 SIM_EXTRA = ("numpy", "scipy", "matplotlib")
-SUBCOMMANDS = ("check-config", "demo", "map", "replay", "run", "sim", "validate", "vehicle")
+SUBCOMMANDS = ("check-config", "demo", "map", "monitor", "replay", "run", "sim", "validate",
+               "vehicle")
 # A warm pip cache installs in about 35 s on this 2-core machine, a cold one needs the
 # downloads (about 15 MB) on top.
 PIP_TIMEOUT_S = 300.0

@@ -1,4 +1,4 @@
-"""The systemd unit: verify clean, exposure <= 2.5, and the settings the service relies on."""
+"""The systemd unit: verify clean, exposure <= 2.0, and the settings the service relies on."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ from lab.unit_scheduling import unit_settings
 REPO = Path(__file__).resolve().parents[2]
 UNIT = REPO / "deploy" / "asr-gateway.service"
 INSTALLED_EXEC = "/opt/asr-gateway/venv/bin/asr-gateway"
-MAX_EXPOSURE = 2.5
+# Issue 13: at most 2.0 with the network access MQTT telemetry needs.
+MAX_EXPOSURE = 2.0
 EXPOSURE_RE = re.compile(r"Overall exposure level for asr-gateway\.service:\s*([0-9.]+)")
 
 
@@ -63,8 +64,8 @@ def test_verify_catches_a_broken_unit(tmp_path: Path) -> None:
     assert "WatchdogSecs" in proc.stdout + proc.stderr
 
 
-def test_security_exposure_at_most_2_5() -> None:
-    """systemd-analyze security --offline=yes rates the unit's exposure at or below 2.5."""
+def test_security_exposure_at_most_2_0() -> None:
+    """systemd-analyze security --offline=yes rates the unit's exposure at or below 2.0."""
     tool = _systemd_analyze()
     proc = subprocess.run([tool, "security", "--offline=yes", "--no-pager", str(UNIT)],
                           capture_output=True, text=True, timeout=60, check=False)
@@ -99,6 +100,15 @@ def test_hardening_settings_from_the_issue() -> None:
     assert _values("RestrictAddressFamilies") == ["AF_CAN AF_UNIX AF_INET AF_INET6"]
     assert "@system-service" in _values("SystemCallFilter")
     assert _values("MemoryMax")
+
+
+def test_ip_access_is_what_mqtt_telemetry_needs() -> None:
+    """IP is denied but for loopback, link-local and the private ranges a vehicle broker uses."""
+    assert _values("IPAddressDeny") == ["any"]
+    allowed = " ".join(_values("IPAddressAllow")).split()
+    assert {"localhost", "10.0.0.0/8", "172.16.0.0/12", "192.168.0.0/16"} <= set(allowed)
+    assert "any" not in allowed
+    assert "AF_INET" in _values("RestrictAddressFamilies")[0].split()
 
 
 def test_networkd_brings_can0_up_at_the_dbc_bitrate() -> None:
