@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: all setup test test-rt check lint typecheck pytest docs fuzz bench soak demo clean
+.PHONY: all setup test test-rt test-vcan check lint typecheck pytest docs fuzz bench soak demo clean
 
 all: test
 
@@ -26,8 +26,24 @@ typecheck: $(STAMP)
 
 check: lint typecheck
 
+# The vcan tests run apart (test-vcan), inside a User-Mode Linux guest where needed.
 pytest: $(STAMP)
-	$(BIN)/pytest -m "not rt" $(PYTEST_ARGS)
+	$(BIN)/pytest -m "not rt and not vcan" $(PYTEST_ARGS)
+
+# The SocketCAN integration tests (marker vcan) on vcan0 with can-utils: natively where
+# the kernel has vcan, else in one User-Mode Linux guest booted for the whole run
+# (lab/uml.py; Debian packages user-mode-linux kmod iproute2 can-utils). Without either,
+# the tests skip and say why (under CI=true they fail). docs/vcan.md says more.
+VCAN_TESTS := tests/integration/vcan tests/transport/test_bus.py
+VCAN_TIMEOUT_S ?= 480
+# The real-time closed loop (vcan and rt) needs a quiet machine: VCAN_MARK=vcan adds it.
+VCAN_MARK ?= vcan and not rt
+# The unit under systemd boots a guest of its own (systemd as PID 1), so it runs on the host.
+test-vcan: $(STAMP)
+	$(BIN)/python -m lab.uml --native-fallback --timeout-s $(VCAN_TIMEOUT_S) -- \
+		$(CURDIR)/$(BIN)/pytest -m "$(VCAN_MARK)" -p no:cacheprovider -rs $(PYTEST_ARGS) \
+		$(VCAN_TESTS)
+	$(BIN)/pytest -m vcan -p no:cacheprovider -rs $(PYTEST_ARGS) tests/integration/systemd
 
 # The real-time checks (marker rt): they depend on the machine running every process on
 # time, so run them on a quiet one. Timing targets are judged by make bench and make soak.
@@ -38,7 +54,7 @@ test-rt: $(STAMP)
 docs: $(STAMP)
 	$(BIN)/mkdocs build --strict --site-dir build/site
 
-test: check docs pytest
+test: check docs pytest test-vcan
 
 # Nightly: the hostile-traffic fuzz suite with many more examples than make test runs.
 FUZZ_EXAMPLES ?= 5000

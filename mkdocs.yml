@@ -18,6 +18,8 @@ nav:
   - Simulation: simulation.md
   - Vehicle models: vehicle-models.md
   - Model validation: validate.md
+  - SocketCAN tests (vcan): vcan.md
+  - The unit under systemd: systemd-guest.md
   - Measurements: measurements.md
   - Decisions: decisions.md
   - Development: development.md

@@ -14,6 +14,8 @@ class BenchResult:
     ``better`` says which direction is good: "lower" for a time, "higher" for a rate.
     ``target`` is the limit the figure must meet (None: reported only). ``baseline`` is
     something measured in the same run for comparison, ``baseline_name`` says what.
+    ``environment`` says where a module that chooses measured the figure: "native" (this
+    kernel) or "uml" (a User-Mode Linux guest: an upper bound); None when it does not say.
     """
 
     name: str
@@ -23,6 +25,7 @@ class BenchResult:
     better: Literal["lower", "higher"]
     baseline: float | None = None
     baseline_name: str | None = None
+    environment: str | None = None
 
     def __post_init__(self) -> None:
         if self.better not in ("lower", "higher"):
@@ -50,7 +53,7 @@ class BenchResult:
         return self.value / self.baseline
 
     def to_json(self) -> dict[str, object]:
-        """The JSON object of ``build/bench.json``; baseline keys only when present."""
+        """The JSON object of ``build/bench.json``; baseline and environment only when present."""
         out: dict[str, object] = {
             "name": self.name,
             "value": self.value,
@@ -61,4 +64,6 @@ class BenchResult:
         if self.baseline is not None:
             out["baseline"] = self.baseline
             out["baseline_name"] = self.baseline_name
+        if self.environment is not None:
+            out["environment"] = self.environment
         return out

@@ -13,13 +13,12 @@ from gateway.config import CanConfig
 from gateway.transport.bus import BusOpenError, acceptance_filters, open_bus
 from gateway.transport.udp_loopback import UdpLoopbackBus
 from lab.service_procs import random_group, random_port
+from tests.integration.vcan.support import require_vcan
 from tests.transport.receive import recv_ids
 
 
 def _msg(arbitration_id: int) -> can.Message:
     return can.Message(arbitration_id=arbitration_id, data=b"\x01\x02", is_extended_id=False)
-
-
 
 
 def _virtual() -> CanConfig:
@@ -86,11 +85,17 @@ def test_socketcan_without_kernel_support_raises_bus_open_error() -> None:
     assert ("no CAN support" in err.reason) or ("no such network interface" in err.reason)
 
 
-@pytest.mark.skipif(not Path("/sys/class/net/vcan0").exists(), reason="needs a vcan0 interface")
+@pytest.mark.vcan
 def test_socketcan_on_vcan_filters_in_the_kernel() -> None:
-    """On a kernel with vcan0 the same code opens it and the kernel filter drops other ids."""
+    """On a kernel with vcan0 the same code opens it and the kernel filter drops other ids.
+
+    Runs where vcan0 exists (``make test-vcan`` boots a UML guest where the kernel has no
+    CAN); skipped elsewhere, a failure under CI.
+    """
+    require_vcan()
     cfg = CanConfig(interface="socketcan", channel="vcan0")
     with open_bus(cfg) as tx, open_bus(cfg, receive_ids={0x123}) as rx:
+        assert rx.filters == acceptance_filters({0x123})
         for arbitration_id in (0x122, 0x123, 0x124):
             tx.send(_msg(arbitration_id))
         assert recv_ids(rx, 0.5) == [0x123]

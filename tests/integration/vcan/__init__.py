@@ -1,0 +1,1 @@
+"""Integration tests on real SocketCAN (vcan0) with can-utils (marker vcan)."""
