@@ -11,21 +11,11 @@ from __future__ import annotations
 import csv
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
 
+from gateway.sim.trace import Column
 from gateway.sim.validation.compare import SignalMetrics, Validation
-
-
-@dataclass(frozen=True, slots=True)
-class Column:
-    """One ``validate.csv`` column: header name, unit and meaning."""
-
-    name: str
-    unit: str
-    meaning: str
-
 
 COLUMNS: Final[tuple[Column, ...]] = (
     Column("t_s", "s", "time of the recorded ESP_Dynamics frame, since the log's first frame"),
