@@ -50,7 +50,7 @@ from gateway.core import CoreOutput, GatewayCore
 from gateway.core.supervision import SUPERVISED
 from gateway.wire.codec import FRAME_TABLE, Codec, EncodeError, Receiver, Transmitter
 from gateway.wire.decode_result import DecodeError, DecodeErrorKind
-from gateway.wire.frames import Frame, GatewayDiagnostics, InverterCommand
+from gateway.wire.frames import AsrRequest, Frame, GatewayDiagnostics, InverterCommand
 
 # The gateway's node name in the DBC (BU_): the receivers of a message say whether it
 # is the gateway's to receive.
@@ -246,6 +246,9 @@ class GatewayNode:
         self._pending_diag: tuple[can.Message, int] | None = None
         self.counters = NodeCounters()
         self.last_output: CoreOutput | None = None
+        # The latest ESP request that passed the codec and the counter check, as the ESP
+        # sent it (before supervision merges or drops it): for telemetry and logs.
+        self.last_request: AsrRequest | None = None
 
     # --- state ----------------------------------------------------------------------
 
@@ -281,6 +284,8 @@ class GatewayNode:
             rejected = result
             counters.rx_errors += 1
             counters.rx_rejected[result.kind] = counters.rx_rejected.get(result.kind, 0) + 1
+        elif type(result.frame) is AsrRequest:
+            self.last_request = result.frame
         out = self.core.on_frame(result, now_s)
         if out is None or self._stop_started_s is not None:
             # While stopping, the cycle's shutdown ramp is authoritative.

@@ -318,7 +318,8 @@ class Bridge:
         self._log_core_events(out, now_s)
         self._send(step)
         feed = self._telemetry
-        if feed is not None and feed.on_cycle(out, now_s, wake_s, self._wall_clock()):
+        if feed is not None and feed.on_cycle(out, now_s, wake_s, self._wall_clock(),
+                                              self.node.last_request):
             feed.health(self._health_counters(sched), now_s, self._wall_clock())
         if step.final:
             self._stopped(out, now_s)

@@ -39,6 +39,7 @@ from gateway.service.telemetry.payloads import (
 )
 from gateway.service.telemetry.publisher import describe_failure
 from gateway.service.telemetry.queueing import DropOldestQueue, JitteredBackoff
+from gateway.wire.frames import AsrRequest
 
 REPO = Path(__file__).resolve().parents[2]
 COUNTERS = HealthCounters(cycles=1, cycle_overruns=0, cycles_skipped=0, bus_up=True,
@@ -114,6 +115,23 @@ def test_state_payload_maps_unbounded_limits_to_null() -> None:
     assert payload["msr_floor_nm"] is None
     assert payload["gateway_state"] == "INIT"
     assert payload["faults"]  # nothing received yet: partners lost
+
+
+def test_state_payload_carries_the_esps_latest_request() -> None:
+    """The ESP's request as it sent it, beside the ceiling it set; null before the first."""
+    out = _output()
+    request = AsrRequest(asr_request=True, msr_request=False, esp_intervention_active=True,
+                         torque_reduction_fast_pct=30.0, torque_reduct_slow_pct=45.0,
+                         msr_torque_pct=0.0)
+    payload = json.loads(encode.state_json("v", StateSample(0, 1.0, 1.0, out, request)))  # type: ignore[arg-type]
+    assert (payload["asr_request"], payload["msr_request"]) == (True, False)
+    assert payload["torque_reduction_fast_pct"] == 30.0
+    assert payload["torque_reduct_slow_pct"] == 45.0
+    assert payload["msr_torque_pct"] == 0.0
+    _validator().validate(payload)
+    none = json.loads(encode.state_json("v", StateSample(0, 1.0, 1.0, out)))  # type: ignore[arg-type]
+    assert none["asr_request"] is None
+    assert none["torque_reduct_slow_pct"] is None
 
 
 # --- queue, backoff, pacer -------------------------------------------------------------

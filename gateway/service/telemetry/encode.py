@@ -45,6 +45,7 @@ def state_json(vehicle_id: str, sample: StateSample) -> bytes:
     ref = out.torque_limits.reference_torque_nm
     actual = None if fb.actual_torque_pct is None else fb.actual_torque_pct * ref / 100.0
     faults = [f.name for f in dataclasses.fields(out.faults) if getattr(out.faults, f.name)]
+    req = sample.request
     return StatePayload(
         vehicle_id=vehicle_id, seq=sample.seq, time_s=sample.time_s,
         wall_time_s=sample.wall_time_s, gateway_state=out.gateway_state.name,  # type: ignore[arg-type]
@@ -54,6 +55,11 @@ def state_json(vehicle_id: str, sample: StateSample) -> bytes:
         asr_limit_nm=_finite(diag.asr_limit_nm), msr_floor_nm=_finite(diag.msr_floor_nm),
         inverter_enabled=cmd.enable, iq_command_a=cmd.iq_command_a,
         id_command_a=cmd.id_command_a, reference_torque_nm=diag.reference_torque_nm,
+        asr_request=None if req is None else req.asr_request,
+        msr_request=None if req is None else req.msr_request,
+        torque_reduction_fast_pct=None if req is None else req.torque_reduction_fast_pct,
+        torque_reduct_slow_pct=None if req is None else req.torque_reduct_slow_pct,
+        msr_torque_pct=None if req is None else req.msr_torque_pct,
         faults=faults, rx_error_count=diag.rx_error_count,
     ).model_dump_json().encode()
 

@@ -22,6 +22,7 @@ from gateway.config import MqttConfig
 from gateway.core import CoreOutput
 from gateway.core.events import CoreEvent
 from gateway.service.telemetry.queueing import DropOldestQueue
+from gateway.wire.frames import AsrRequest
 
 # State and health samples waiting for the publisher: the publisher normally takes each
 # within a loop iteration; 16 are 0.32 s of state at 50 Hz, so a publisher that was not
@@ -65,12 +66,13 @@ class RatePacer:
 
 @dataclass(frozen=True, slots=True)
 class StateSample:
-    """One state sample: the core output of a cycle and when it was taken."""
+    """One state sample: the core output of a cycle, the ESP's latest request, and when."""
 
     seq: int
     time_s: float
     wall_time_s: float
     output: CoreOutput
+    request: AsrRequest | None = None  # None: no valid ESP request received yet
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,10 +166,12 @@ class TelemetryFeed:
         if arbitration_id in self._counted:
             self._frames[arbitration_id] += 1
 
-    def on_cycle(self, out: CoreOutput, now_s: float, wake_s: float, wall_s: float) -> bool:
+    def on_cycle(self, out: CoreOutput, now_s: float, wake_s: float, wall_s: float,
+                 request: AsrRequest | None = None) -> bool:
         """Record the cycle that woke at ``wake_s`` and produced ``out`` at ``now_s`` (s).
 
-        ``wall_s`` is the wall-clock time (Unix s). Queues a state sample when one is due;
+        ``wall_s`` is the wall-clock time (Unix s); ``request`` the ESP's latest valid
+        request (None before the first). Queues a state sample when one is due;
         returns True when a health sample is due (the bridge then calls :meth:`health`).
         """
         if self._start_s is None:
@@ -182,7 +186,7 @@ class TelemetryFeed:
         self._last_wake_s = wake_s
         if self._state.due(now_s):
             self._state_seq += 1
-            self._offer(StateSample(self._state_seq - 1, now_s, wall_s, out))
+            self._offer(StateSample(self._state_seq - 1, now_s, wall_s, out, request))
         # The health pacer's first due call is the start itself: health covers a
         # whole interval, so the first sample is one interval later.
         return self._health.due(now_s) and now_s > self._start_s

@@ -89,6 +89,15 @@ class StatePayload(_Payload):
     iq_command_a: float = Field(description="q-axis current command (A)")
     id_command_a: float = Field(description="d-axis (field-weakening) current command (A)")
     reference_torque_nm: float = Field(description="reference torque advertised to the ESP")
+    asr_request: bool | None = Field(
+        description="ASR_Request of the ESP's latest valid ASR frame; null before the first")
+    msr_request: bool | None = Field(description="MSR_Request of that frame; null before it")
+    torque_reduction_fast_pct: float | None = Field(
+        description="its TorqueReductionFast (% of the reference torque); null before it")
+    torque_reduct_slow_pct: float | None = Field(
+        description="its TorqueReductSlow (% of the reference torque); null before it")
+    msr_torque_pct: float | None = Field(
+        description="its MSR_Torque (% of the reference torque); null before it")
     faults: list[str] = Field(description="fault bits of GW_Diagnostics that are set")
     rx_error_count: int = Field(description="received frames rejected since start "
                                             "(codec and plausibility)")

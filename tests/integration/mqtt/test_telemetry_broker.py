@@ -102,6 +102,10 @@ def test_messages_arrive_in_order_and_match_the_schema(tmp_path: Path, broker: B
     states = [m.json()["seq"] for m in sub.on("state")]
     assert states == sorted(set(states)), "state out of order or repeated"
     assert all(m.qos == 0 for m in sub.on("state"))
+    idle = PeerControls().asr  # what the peer sends once the intervention has ended
+    last_state = sub.on("state")[-1].json()
+    assert last_state["asr_request"] is idle.asr_request
+    assert last_state["torque_reduction_fast_pct"] == idle.torque_reduction_fast_pct
     events = _event_seqs(sub)
     assert events == list(range(len(events))), events
     ended = next(m.json() for m in sub.on("events") if m.json()["event"] == "intervention.end")
