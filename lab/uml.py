@@ -43,7 +43,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -184,6 +184,30 @@ def uml_available() -> bool:
     return not missing()
 
 
+def shadowed(paths: Iterable[Path], mount_point: str) -> list[str]:
+    """The host directories right under ``mount_point`` that hold one of ``paths``.
+
+    A tmpfs the guest mounts there would hide them (a clone in ``/tmp``, as ``mktemp -d``
+    makes it, with its venv): the guest mounts each again from the host (hostfs), at the
+    same path, so that paths, shebangs and imports stay what they are on the host.
+    """
+    top = Path(mount_point)
+    found = set()
+    for path in paths:
+        try:
+            rel = Path(path).resolve().relative_to(top)
+        except ValueError:
+            continue
+        if rel.parts:
+            found.add(str(top / rel.parts[0]))
+    return sorted(found)
+
+
+def needed_paths(cwd: Path = REPO) -> list[Path]:
+    """What a command in the guest needs from the host: the tree, the venv, the cwd."""
+    return [REPO, Path(sys.prefix), cwd]
+
+
 def guest_environment(env: Mapping[str, str] | None = None) -> dict[str, str]:
     """The guest command's environment: a plain PATH with the venv first, HOME, the repo.
 
@@ -214,6 +238,8 @@ def init_script(argv: Sequence[str], *, env: Mapping[str, str], cwd: Path,
     modules = "\n".join(f"insmod {q(str(p))} || fail 'insmod {p.name}'" for p in module_paths())
     links = "\n".join(f"ip link add dev {n} type vcan && ip link set up {n} || fail {n}"
                       for n in INTERFACES)
+    remounts = "\n".join(f"mkdir -p {q(d)} && mount -t hostfs none {q(d)} -o {q(d)} "
+                         f"|| fail 'mount {d}'" for d in shadowed(needed_paths(cwd), "/tmp"))
     assignments = " ".join(f"{k}={q(v)}" for k, v in sorted(env.items()))
     return f"""#!/bin/sh
 # init of a User-Mode Linux guest written by lab/uml.py; PID 1, output on the console
@@ -227,6 +253,7 @@ fail() {{
 mount -t proc proc /proc
 mount -t sysfs sys /sys
 mount -t tmpfs -o mode=1777 tmpfs /tmp
+{remounts}
 mount -t tmpfs -o mode=755 tmpfs /run
 mkdir -p /dev/shm && mount -t tmpfs -o mode=1777 tmpfs /dev/shm
 mkdir -p "$RESULT"

@@ -642,6 +642,10 @@ class Guest:
             # has: PrivateTmp= and PrivateDevices= create their directories there.
             for tmp in ("/tmp", "/var/tmp"):
                 sh("mount", "-t", "tmpfs", "-o", "mode=1777,nosuid,nodev", "tmpfs", tmp)
+                # This process runs from the tree and its venv: a clone in /tmp stays seen.
+                for kept in uml.shadowed(uml.needed_paths(), tmp):
+                    Path(kept).mkdir(parents=True, exist_ok=True)
+                    sh("mount", "-t", "hostfs", "none", kept, "-o", kept)
             sh("mount", "-t", "tmpfs", "-o", "mode=755", "tmpfs", "/opt")
             pyver = f"python{sys.version_info.major}.{sys.version_info.minor}"
             site = GUEST_VENV / "lib" / pyver / "site-packages"

@@ -103,3 +103,32 @@ def test_a_hanging_guest_is_killed_with_all_its_processes() -> None:
     assert code == uml.EXIT_TIMEOUT
     assert "killed" in out.getvalue()
     assert _processes_with(marker) == []
+
+
+def test_paths_a_guest_tmpfs_would_hide_are_mounted_again_from_the_host() -> None:
+    """A clone under /tmp (mktemp -d), with its venv: the guest's tmpfs on /tmp must not
+    hide it, so the init mounts the clone's top directory from the host at its own path."""
+    assert uml.shadowed([Path("/tmp/tmp.abc/repo"), Path("/tmp/tmp.abc/repo/.venv"),
+                         Path("/work/x")], "/tmp") == ["/tmp/tmp.abc"]
+    assert uml.shadowed([Path("/work/x"), Path("/tmpx/y")], "/tmp") == []
+    script = uml.init_script(["true"], env={}, cwd=Path("/tmp/tmp.abc/repo"),
+                             result_host_dir=Path("/tmp/r"))
+    tmpfs = script.index("mount -t tmpfs -o mode=1777 tmpfs /tmp")
+    again = script.index("mount -t hostfs none /tmp/tmp.abc -o /tmp/tmp.abc")
+    assert tmpfs < again < script.index("cd /tmp/tmp.abc/repo")
+
+
+def test_a_tree_under_tmp_runs_in_a_guest() -> None:
+    """The guest runs a command whose cwd lies under the host's /tmp (as a CI clone does)."""
+    _need_uml()
+    work = Path("/tmp") / f"asr-uml-test-{uuid.uuid4().hex[:8]}"
+    work.mkdir()
+    try:
+        (work / "marker").write_text("seen\n", encoding="utf-8")
+        out = io.StringIO()
+        code = uml.run_in_guest(["sh", "-c", "test \"$(cat marker)\" = seen"], GUEST_TIMEOUT_S,
+                                cwd=work, out=out)
+        assert code == 0, out.getvalue()
+    finally:
+        (work / "marker").unlink()
+        work.rmdir()
