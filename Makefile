@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: all setup test test-rt test-vcan check lint typecheck pytest docs fuzz bench soak demo clean
+.PHONY: all setup test test-rt test-vcan test-vcan-rt check lint typecheck pytest docs fuzz bench soak demo clean
 
 all: test
 
@@ -48,7 +48,15 @@ test-vcan: $(STAMP)
 # The real-time checks (marker rt): they depend on the machine running every process on
 # time, so run them on a quiet one. Timing targets are judged by make bench and make soak.
 test-rt: $(STAMP)
-	$(BIN)/pytest -m rt
+	$(BIN)/pytest -m "rt and not vcan"
+	$(MAKE) --no-print-directory test-vcan-rt
+
+# The real-time SocketCAN checks alone (closed loop, parity, live against offline), in a
+# UML guest where needed: they pass on a quiet machine (55 s in a guest), not under load.
+test-vcan-rt: $(STAMP)
+	$(BIN)/python -m lab.uml --native-fallback --timeout-s $(VCAN_TIMEOUT_S) -- \
+		$(CURDIR)/$(BIN)/pytest -m "vcan and rt" -p no:cacheprovider -rs $(PYTEST_ARGS) \
+		tests/integration/vcan
 
 # The documentation site: --strict turns every broken link or anchor into a failure.
 docs: $(STAMP)

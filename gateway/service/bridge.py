@@ -91,6 +91,37 @@ MAX_RECEIVE_AGE_S = 0.5
 TELEMETRY_CLOSE_S = 1.0
 
 
+# The two clocks count as read at one instant when the monotonic clock moved at most this
+# much around the wall-clock read. Three reads take about a microsecond; a process that
+# is preempted between them (milliseconds on a loaded machine, more in a UML guest) would
+# shift every frame's receive time by the preemption and make two frames look closer
+# than the bus carried them, which the arrival-rate supervision takes for a flood.
+CLOCK_PAIR_SPREAD_S = 50e-6
+CLOCK_PAIR_TRIES = 4  # beyond these the narrowest pair is taken
+
+
+def read_clock_pair(clock: Callable[[], float],
+                    wall_clock: Callable[[], float]) -> tuple[float, float]:
+    """Read the monotonic and the wall clock as at one instant: (monotonic s, wall s).
+
+    The wall clock is read between two monotonic reads; a pair whose monotonic reads are
+    more than :data:`CLOCK_PAIR_SPREAD_S` apart (a preemption) is read again, and the
+    narrowest of :data:`CLOCK_PAIR_TRIES` is taken. The monotonic time is the middle.
+    """
+    best: tuple[float, float, float] | None = None
+    for _ in range(CLOCK_PAIR_TRIES):
+        before = clock()
+        wall = wall_clock()
+        after = clock()
+        spread = after - before
+        if best is None or spread < best[0]:
+            best = (spread, 0.5 * (before + after), wall)
+        if spread <= CLOCK_PAIR_SPREAD_S:
+            break
+    assert best is not None
+    return best[1], best[2]
+
+
 def receive_time_s(stamp: float, now_s: float, wall_now_s: float) -> float:
     """Map a frame's wall-clock receive stamp (s) to the monotonic clock (s) by its age.
 
@@ -230,7 +261,8 @@ class Bridge:
         """Queue a received data frame with its receive time (reader callback, on the loop)."""
         if self.recorder is not None:
             self.recorder.received(msg)
-        received_s = receive_time_s(msg.timestamp, self._clock(), self._wall_clock())
+        received_s = receive_time_s(msg.timestamp,
+                                    *read_clock_pair(self._clock, self._wall_clock))
         if len(self._rxq) == RX_QUEUE_MAX_FRAMES:
             self._rx_dropped += 1  # the deque drops the oldest
             self._log.limited("warning", ev.RX_OVERFLOW, "rx", received_s,

@@ -311,3 +311,29 @@ def test_flapping_state_changes_are_folded_into_a_count_per_second() -> None:
 def test_receive_stamps_map_to_the_monotonic_clock_by_age(stamp: float, expected: float) -> None:
     """Wall-clock stamps become monotonic receive times; untrusted ones the queueing time."""
     assert bridge_mod.receive_time_s(stamp, 50.0, 1_000.0) == pytest.approx(expected)
+
+
+def test_a_preemption_between_the_clock_reads_does_not_shift_the_receive_time() -> None:
+    """Monotonic and wall clock are read as one instant: a pair with a 30 ms preemption
+    between the reads is read again, so a 70 ms old frame is still 70 ms old."""
+    # Monotonic 10.000, then preempted for 30 ms before the wall read; the retry is tight.
+    mono = iter([10.000, 10.030, 10.031, 10.031])
+    wall = iter([1_000.030, 1_000.031])
+    now_s, wall_s = bridge_mod.read_clock_pair(lambda: next(mono), lambda: next(wall))
+    assert (now_s, wall_s) == pytest.approx((10.031, 1_000.031))
+    stamp = 1_000.031 - 0.070
+    assert bridge_mod.receive_time_s(stamp, now_s, wall_s) == pytest.approx(10.031 - 0.070)
+
+
+def test_the_narrowest_pair_is_taken_when_every_read_is_preempted() -> None:
+    """On a machine that preempts every pair, the least disturbed one counts."""
+    spreads = [0.010, 0.002, 0.008, 0.005]
+    reads: list[float] = []
+    t = 20.0
+    for spread in spreads:
+        reads += [t, t + spread]
+        t += 0.1
+    mono = iter(reads)
+    wall = iter([1_000.0 + k for k in range(len(spreads))])
+    now_s, wall_s = bridge_mod.read_clock_pair(lambda: next(mono), lambda: next(wall))
+    assert (now_s, wall_s) == pytest.approx((20.1 + 0.001, 1_001.0))

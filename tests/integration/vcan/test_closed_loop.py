@@ -23,7 +23,7 @@ from tests.integration.vcan.support import VCAN0
 # the vehicle process keeps a 1 kHz physics grid, so a machine that stalls it for tens
 # of ms makes the gateway rightly time the vehicle out and the criteria fail. A UML guest
 # adds a host round trip to every system call. make test-vcan leaves it out; run it on a
-# quiet machine with ``make test-vcan VCAN_MARK=vcan``.
+# quiet machine with ``make test-vcan-rt``.
 pytestmark = [pytest.mark.vcan, pytest.mark.rt, pytest.mark.slow]
 
 SCENARIO = "launch-split-mu"

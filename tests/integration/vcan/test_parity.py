@@ -36,7 +36,7 @@ from tests.integration.vcan.support import VCAN0, peer_bus
 # Also marked rt: the partners run on a 10 ms grid, and a udp_loopback partner in a UML
 # guest of a loaded machine misses it often enough that the gateway rightly reports it
 # lost, and no phase settles. make test-vcan leaves it out; run it on a quiet machine
-# with ``make test-vcan VCAN_MARK=vcan``.
+# with ``make test-vcan-rt``.
 pytestmark = [pytest.mark.vcan, pytest.mark.rt, pytest.mark.slow]
 
 LIVENESS_S = 15.0  # a loaded machine or a UML guest; the service needs a few cycles

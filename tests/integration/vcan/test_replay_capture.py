@@ -217,12 +217,9 @@ def test_cycle_times_hold_over_the_playback(
     assert len(commands) >= len(feedback)  # every cycle, and on the event path besides
 
 
-# Also a real-time check (marker rt): a service that is preempted between reading the
-# monotonic and the wall clock (it converts the kernel's receive time with the two)
-# sees frames closer together than the bus carried them, and a UML guest on a loaded
-# machine does that often enough for the arrival-rate supervision to differ from the
-# offline replay now and then. make test-vcan leaves it out; make test-vcan
-# VCAN_MARK=vcan runs it on a quiet machine.
+# Also a real-time check (marker rt): on a loaded machine canplayer itself is late often
+# enough for the arrival-rate supervision to differ from the offline replay now and then.
+# make test-vcan leaves it out; make test-vcan-rt runs it on a quiet machine.
 @pytest.mark.rt
 def test_the_command_sequence_matches_an_offline_replay(
         played: tuple[list[can.Message], Path, Path]) -> None:
