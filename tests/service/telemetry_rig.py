@@ -11,22 +11,16 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import io
 import json
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import aiomqtt
-import can
-from structlog.testing import capture_logs
 
 from gateway.config import CanConfig, GatewayConfig, MqttConfig
-from gateway.service.logs import configure_logging, reset_logging
-from gateway.service.runner import build_bridge
 from gateway.service.telemetry.publisher import ClientSession
-from tests.service.fakes import FdBus
-from tests.service.virtual_rig import Rig
+from tests.service.virtual_rig import Rig, running_rig
 from tests.service.virtual_time import VirtualClock
 
 
@@ -114,27 +108,6 @@ def telemetry_config(**mqtt: Any) -> GatewayConfig:
 async def telemetry_rig(clock: VirtualClock, broker: FakeBroker, cfg: GatewayConfig,
                         *, warm_up_s: float = 0.5) -> AsyncIterator[Rig]:
     """The bridge of ``cfg`` publishing to ``broker``, partners sent until NORMAL."""
-    buses: list[FdBus] = []
-    costs = [0.0]
-
-    def factory() -> can.BusABC:
-        buses.append(FdBus(clock=clock.now, on_recv=lambda: clock.advance(costs[0])))
-        return buses[-1]
-
-    configure_logging("debug", "json", stream=io.StringIO())
-    try:
-        with capture_logs() as logs:
-            bridge, _ = build_bridge(cfg, {}, bus_factory=factory, clock=clock.now,
-                                     wall_clock=clock.wall,
-                                     mqtt_client_factory=broker.factory)
-            rig = Rig(clock, bridge, buses, logs, costs)
-            rig.task = asyncio.create_task(bridge.run())
-            try:
-                await rig.until(lambda: bool(buses) and bridge.supervisor.up)
-                await rig.run_partners(warm_up_s)
-                yield rig
-            finally:
-                bridge.request_stop("test teardown")
-                await asyncio.wait_for(rig.task, 10.0)
-    finally:
-        reset_logging()
+    async with running_rig(clock, warm_up_s=warm_up_s, cfg=cfg,
+                           mqtt_client_factory=broker.factory) as rig:
+        yield rig

@@ -137,8 +137,14 @@ class Rig:
                 await asyncio.sleep(0.001)
 
 @contextlib.asynccontextmanager
-async def running_rig(clock: VirtualClock, *, warm_up_s: float = 0.5) -> AsyncIterator[Rig]:
-    """The bridge on ``clock``, partners sent until the drive is NORMAL; stopped after."""
+async def running_rig(clock: VirtualClock, *, warm_up_s: float = 0.5,
+                      cfg: GatewayConfig | None = None,
+                      **build: Any) -> AsyncIterator[Rig]:
+    """The bridge on ``clock``, partners sent until the drive is NORMAL; stopped after.
+
+    ``cfg`` defaults to the virtual bus with every other setting at its default; ``build``
+    goes on to :func:`build_bridge` (``mqtt_client_factory``).
+    """
     buses: list[FdBus] = []
     costs = [0.0]
 
@@ -149,11 +155,12 @@ async def running_rig(clock: VirtualClock, *, warm_up_s: float = 0.5) -> AsyncIt
     # Configured first, so that get_logger inside the bridge does not configure logging
     # again over the capture.
     configure_logging("debug", "json", stream=io.StringIO())
-    cfg = GatewayConfig(can=CanConfig(interface="virtual", channel="virtual-rig"))
+    if cfg is None:
+        cfg = GatewayConfig(can=CanConfig(interface="virtual", channel="virtual-rig"))
     try:
         with capture_logs() as logs:
             bridge, _ = build_bridge(cfg, {}, bus_factory=factory, clock=clock.now,
-                                     wall_clock=clock.wall)
+                                     wall_clock=clock.wall, **build)
             rig = Rig(clock, bridge, buses, logs, costs)
             rig.task = asyncio.create_task(bridge.run())
             try:
