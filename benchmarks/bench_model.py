@@ -15,7 +15,7 @@ import time
 
 from benchmarks.result import BenchResult
 from gateway.sim.models import VehicleInputs, VehicleModel
-from gateway.sim.models.single_track import SingleTrackParams, SingleTrackState, single_track_step
+from gateway.sim.models.single_track import SingleTrackState, single_track_params, single_track_step
 from gateway.sim.models.steering import road_wheel_angle_rad
 from gateway.sim.params import default_vehicle_params
 
@@ -50,7 +50,7 @@ def _double_track_rtf(sim_s: float) -> float:
 
 def _single_track_rtf(sim_s: float) -> float:
     params = default_vehicle_params()
-    st_params = SingleTrackParams.from_vehicle(params)
+    st_params = single_track_params(params)
     state = SingleTrackState(0.0, 0.0)
     steps = round(sim_s / DT_S)
     start = time.perf_counter()

@@ -17,6 +17,7 @@ from gateway.commands import (
     sim_cmd,
     validate_cmd,
     vehicle_cmd,
+    ysc_gains_cmd,
 )
 
 # Each subcommand module exposes ``register(subparsers)`` which adds its parser and
@@ -31,6 +32,7 @@ _COMMANDS: tuple[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]],
     sim_cmd.register,
     validate_cmd.register,
     vehicle_cmd.register,
+    ysc_gains_cmd.register,
 )
 
 EXIT_USAGE = 2

@@ -21,6 +21,7 @@ from gateway.config.models import (
     SpeedTorqueMapConfig,
     SupervisionConfig,
 )
+from gateway.config.ysc_models import YscConfig, YscDesignConfig, YscVehicleConfig
 
 __all__ = [
     "POWER_BALANCE_TOLERANCE_PCT",
@@ -36,6 +37,9 @@ __all__ = [
     "MqttConfig",
     "SpeedTorqueMapConfig",
     "SupervisionConfig",
+    "YscConfig",
+    "YscDesignConfig",
+    "YscVehicleConfig",
     "load_config",
     "parse_config",
     "read_toml",

@@ -16,6 +16,7 @@ from typing import Annotated, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from gateway.config.errors import FieldCheckError
+from gateway.config.ysc_models import YscConfig
 from gateway.physics.motor_equations import DQ_TORQUE_PER_BACK_EMF, DqMotor
 from gateway.wire import percent
 
@@ -468,6 +469,7 @@ class GatewayConfig(_Frozen):
     monitor: MonitorConfig = Field(
         default_factory=MonitorConfig, description="independent torque monitor")
     mqtt: MqttConfig = Field(default_factory=MqttConfig, description="telemetry")
+    ysc: YscConfig = Field(default_factory=YscConfig, description="yaw stability control")
     logging: LoggingConfig = Field(default_factory=LoggingConfig, description="logging")
 
     @model_validator(mode="after")

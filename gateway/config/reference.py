@@ -18,7 +18,11 @@ from gateway.config.models import GatewayConfig
 
 # Units follow from the field-name suffixes (units are in the names); longest suffix first.
 _UNIT_SUFFIXES = (
+    ("_radps_per_sqrt_s", "rad/s/√s"),
+    ("_rad_per_sqrt_s", "rad/√s"),
     ("_v_s_per_rad", "V·s/rad"),
+    ("_n_per_rad", "N/rad"),
+    ("_kg_m2", "kg·m²"),
     ("_nm_per_a", "Nm/A"),
     ("_nm_per_s", "Nm/s"),
     ("_cycles", "cycles (10 ms)"),
@@ -27,6 +31,12 @@ _UNIT_SUFFIXES = (
     ("_pct", "%"),
     ("_bps", "bit/s"),
     ("_ohm", "Ω"),
+    ("_radps", "rad/s"),
+    ("_mps2", "m/s²"),
+    ("_mps", "m/s"),
+    ("_rad", "rad"),
+    ("_kg", "kg"),
+    ("_m", "m"),
     ("_nm", "Nm"),
     ("_v", "V"),
     ("_kw", "kW"),

@@ -31,7 +31,7 @@ EXAMPLE = REPO / "deploy" / "gateway.toml"
 BUILD_INPUTS = ("pyproject.toml", "README.md", "gateway", "dbc")
 SIM_EXTRA = ("numpy", "scipy", "matplotlib")
 SUBCOMMANDS = ("check-config", "demo", "map", "monitor", "replay", "run", "sim", "validate",
-               "vehicle")
+               "vehicle", "ysc-gains")
 # A warm pip cache installs in about 35 s on this 2-core machine, a cold one needs the
 # downloads (about 15 MB) on top.
 PIP_TIMEOUT_S = 300.0

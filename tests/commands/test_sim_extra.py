@@ -18,7 +18,7 @@ REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "deploy" / "gateway.toml"
 SIM_EXTRA = ("numpy", "scipy", "matplotlib")
 SUBCOMMANDS = ("check-config", "demo", "map", "monitor", "replay", "run", "sim", "validate",
-               "vehicle")
+               "vehicle", "ysc-gains")
 # A fresh interpreter importing the CLI and the service takes about 1 s on this machine.
 SUBPROCESS_TIMEOUT_S = 60.0
 

@@ -9,9 +9,9 @@ import pytest
 
 from gateway.sim.models import VehicleInputs, VehicleModel, VehicleState
 from gateway.sim.models.single_track import (
-    SingleTrackParams,
     SingleTrackState,
     lateral_acceleration_mps2,
+    single_track_params,
     single_track_step,
     steady_state_yaw_rate_radps,
 )
@@ -35,7 +35,7 @@ from gateway.sim.models.wheel import (
 from gateway.sim.params import GRAVITY_MPS2, default_vehicle_params
 
 P = default_vehicle_params()
-SP = SingleTrackParams.from_vehicle(P)
+SP = single_track_params(P)
 DT = 0.001
 V80 = 80.0 / 3.6
 LOW_MU = (0.2, 0.2, 0.2, 0.2)

@@ -7,10 +7,10 @@ import math
 import pytest
 
 from gateway.sim.models.single_track import (
-    SingleTrackParams,
     SingleTrackState,
     derivatives,
     lateral_acceleration_mps2,
+    single_track_params,
     single_track_step,
     state_matrices,
     steady_state_side_slip_rad,
@@ -18,7 +18,7 @@ from gateway.sim.models.single_track import (
 )
 from gateway.sim.params import default_vehicle_params
 
-SP = SingleTrackParams.from_vehicle(default_vehicle_params())
+SP = single_track_params(default_vehicle_params())
 V = 80.0 / 3.6
 
 

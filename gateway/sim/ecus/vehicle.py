@@ -21,9 +21,9 @@ from gateway.sim.ecus.wheels import KPH_PER_MPS, ZERO_QUAD, Quad
 from gateway.sim.ecus.yaw_hook import YawController
 from gateway.sim.models.double_track import VehicleInputs, VehicleModel, VehicleState
 from gateway.sim.models.single_track import (
-    SingleTrackParams,
     SingleTrackState,
     lateral_acceleration_mps2,
+    single_track_params,
     single_track_step,
     steady_state_side_slip_rad,
     steady_state_yaw_rate_radps,
@@ -74,7 +74,7 @@ class SimVehicle:
         self._last_swa_deg = 0.0
         self._radius = params.wheels.effective_radius_m
         self._ratio = params.transmission.reduction_ratio
-        self._single_track = SingleTrackParams.from_vehicle(params)
+        self._single_track = single_track_params(params)
         self._st_state = SingleTrackState(0.0, 0.0)
         self._st_ay = 0.0
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from gateway.sim.ecus.driver import LanePath, PathFollower, SpeedController, Transition
 from gateway.sim.ecus.wheels import KPH_PER_MPS
-from gateway.sim.models.single_track import SingleTrackParams
+from gateway.sim.models.single_track import single_track_params
 from gateway.sim.params import GRAVITY_MPS2, VehicleParams
 from gateway.sim.scenarios.base import (
     Criterion,
@@ -182,7 +182,7 @@ class DlcScenario:
         speed_kph = entry_speed_kph(options, self.name, DEFAULT_SPEED_KPH, 120.0)
         v = speed_kph / KPH_PER_MPS
         sections = track()
-        single_track = SingleTrackParams.from_vehicle(params)
+        single_track = single_track_params(params)
         follower = PathFollower(
             reference_path(sections),
             wheelbase_m=params.chassis.wheelbase_m,

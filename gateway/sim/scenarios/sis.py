@@ -26,7 +26,7 @@ import numpy as np
 
 from gateway.sim.ecus.driver import SpeedController
 from gateway.sim.ecus.wheels import KPH_PER_MPS
-from gateway.sim.models.single_track import SingleTrackParams
+from gateway.sim.models.single_track import single_track_params
 from gateway.sim.params import GRAVITY_MPS2, VehicleParams
 from gateway.sim.scenarios.base import (
     Criterion,
@@ -144,7 +144,7 @@ def fit_side(trace: Trace, ramp: Ramp) -> SideResult:
 
 def linear_a_deg(params: VehicleParams, speed_mps: float, mu: float) -> float:
     """Steering-wheel angle (deg) for 0.3 g in steady state by (21): a_y (L + K V^2) / V^2."""
-    st = SingleTrackParams.from_vehicle(params)
+    st = single_track_params(params)
     k = st.understeer_coefficient_s2_per_m(mu)
     delta = A_AT_G * GRAVITY_MPS2 * (st.wheelbase_m + k * speed_mps ** 2) / speed_mps ** 2
     return math.degrees(delta) * params.steering.ratio
