@@ -27,6 +27,10 @@ Rules:
   GW_TorqueFeedback, GW_TorqueLimits; GW_Diagnostics on its own grid of cycle indices
   (every ``diagnostics cycle / command cycle`` indices), so a diagnostics frame due in a
   cycle the scheduler skipped goes out in the next cycle that runs.
+* Generic yaw control (``ysc.mode = "generic"``, :mod:`gateway.core.ysc.generic`): the
+  node also receives the ESP's sensor frames, which go to the yaw controller, not to the
+  core. Each cycle first runs the controller, whose torque ceiling the core applies in
+  that cycle, and then also sends GW_BrakeRequest.
 * Graceful stop (:meth:`GatewayNode.request_stop`): from then on each cycle runs the
   core's shutdown ramp and no event sends go out; the last cycle (safe to stop, or the
   ramp's time is up) also sends GW_Diagnostics, so loggers see the final state.
@@ -48,6 +52,8 @@ import can
 from gateway.config import GatewayConfig
 from gateway.core import CoreOutput, GatewayCore
 from gateway.core.supervision import SUPERVISED
+from gateway.core.ysc.gains import GainTable
+from gateway.core.ysc.generic import INACTIVE_BRAKE_REQUEST, YSC_INPUT_FRAMES, GenericYsc
 from gateway.wire.codec import FRAME_TABLE, Codec, EncodeError, Receiver, Transmitter
 from gateway.wire.decode_result import DecodeError, DecodeErrorKind
 from gateway.wire.frames import AsrRequest, Frame, GatewayDiagnostics, InverterCommand
@@ -76,12 +82,18 @@ def cycle_time_s(codec: Codec, frame_type: type[Frame]) -> float:
     return cycle_ms / 1e3
 
 
-def gateway_receives(codec: Codec) -> tuple[type[Frame], ...]:
-    """Frame types whose DBC message lists the gateway (:data:`GATEWAY_NODE`) as receiver."""
+def gateway_receives(codec: Codec, *, generic_ysc: bool = False) -> tuple[type[Frame], ...]:
+    """Frame types whose DBC message lists the gateway (:data:`GATEWAY_NODE`) as receiver.
+
+    The ESP's sensor frames are the generic yaw controller's inputs: without it
+    (``generic_ysc`` False) the gateway does not receive them, and its acceptance filter
+    keeps them out of user space.
+    """
     db = codec.database
     return tuple(
         frame_type for frame_type, (name, _) in FRAME_TABLE.items()
         if GATEWAY_NODE in db.get_message_by_name(name).receivers
+        and (generic_ysc or frame_type not in YSC_INPUT_FRAMES)
     )
 
 
@@ -212,9 +224,11 @@ class GatewayNode:
     """
 
     def __init__(self, cfg: GatewayConfig, codec: Codec | None = None, *,
-                 stop_ramp_max_s: float = STOP_RAMP_MAX_S) -> None:
+                 stop_ramp_max_s: float = STOP_RAMP_MAX_S,
+                 ysc_gains: GainTable | None = None) -> None:
         codec = codec if codec is not None else Codec()
-        self.receives: tuple[type[Frame], ...] = gateway_receives(codec)
+        generic = cfg.ysc.mode == "generic"
+        self.receives: tuple[type[Frame], ...] = gateway_receives(codec, generic_ysc=generic)
         self.accepted_ids: frozenset[int] = frozenset(codec.frame_id(t) for t in self.receives)
         cycle_times_s = {codec.message_name(t): cycle_time_s(codec, t) for t in self.receives}
         unrouted = [name for name in SUPERVISED if name not in cycle_times_s]
@@ -223,6 +237,15 @@ class GatewayNode:
                    f"{GATEWAY_NODE} among their receivers")
             raise ValueError(msg)
         self.core = GatewayCore(cfg, cycle_times_s)
+        #: The generic yaw controller (``ysc.mode = "generic"``), None otherwise.
+        self.ysc: GenericYsc | None = None
+        if generic:
+            if ysc_gains is None:
+                msg = ("ysc.mode = generic needs the gain table (ysc.gain_table_file, "
+                       "written by `asr-gateway ysc-gains`)")
+                raise ValueError(msg)
+            ysc_gains.check_matches(cfg.ysc, cfg.ysc.gain_table_file or "the gain table")
+            self.ysc = GenericYsc(cfg, ysc_gains, cycle_times_s)
         self._rx = Receiver(codec)
         self._tx = Transmitter(codec)
         #: The cycle of the cyclic frames (GW_InverterCommand's DBC cycle time), s.
@@ -286,6 +309,8 @@ class GatewayNode:
             counters.rx_rejected[result.kind] = counters.rx_rejected.get(result.kind, 0) + 1
         elif type(result.frame) is AsrRequest:
             self.last_request = result.frame
+        if self.ysc is not None and self.ysc.record(result, now_s):
+            return NodeStep((), None, rejected, (), now_s)  # read at the next cycle
         out = self.core.on_frame(result, now_s)
         if out is None or self._stop_started_s is not None:
             # While stopping, the cycle's shutdown ramp is authoritative.
@@ -314,6 +339,11 @@ class GatewayNode:
         self.counters.cycles += 1
         self._stats.record(shell.wake_s if shell.wake_s is not None else now_s)
         final = False
+        ysc = self.ysc
+        if ysc is not None:
+            last = self.last_output
+            step = ysc.step(now_s, last.diagnostics.driver_demand_nm if last else None)
+            self.core.set_yaw_ceiling(step.torque_ceiling_nm)
         if self._stop_started_s is None:
             out = self.core.tick(now_s)
             diag = False
@@ -364,6 +394,12 @@ class GatewayNode:
         self._emit_command(out.inverter_command, frames, failures)
         self._emit(out.torque_feedback, frames, failures)
         self._emit(out.torque_limits, frames, failures)
+        if self.ysc is not None:
+            # While stopping no brake torque is requested: the gateway is going away, and
+            # a request it can no longer refresh must not be the ESP's last word.
+            last = self.ysc.last
+            self._emit(last.brake_request if last is not None and self._stop_started_s is None
+                       else INACTIVE_BRAKE_REQUEST, frames, failures)
         # On its own grid of cycle indices: when the scheduler skips the cycle a diagnostics
         # frame was due in, it goes out in the next cycle run instead of one period later.
         if diag or index >= self._next_diag_index:

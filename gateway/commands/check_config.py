@@ -11,6 +11,7 @@ import stat
 import sys
 from pathlib import Path
 
+from gateway.commands.ysc_table import load_ysc_gains
 from gateway.config import ConfigError, GatewayConfig, load_config
 from gateway.config.reference import reference_markdown
 from gateway.service.telemetry.credentials import CredentialsError, read_credentials
@@ -123,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_CONFIG_ERROR
     try:
         cfg = load_config(path)
+        load_ysc_gains(cfg, path)
     except ConfigError as exc:
         print(exc.render(), file=sys.stderr)
         return EXIT_CONFIG_ERROR

@@ -36,7 +36,9 @@ from pydantic import ValidationError
 
 from gateway.commands.extras import missing_sim_modules
 from gateway.commands.replay_fleet import add_fleet_arguments, run_fleet_command, wants_fleet
+from gateway.commands.ysc_table import load_ysc_gains
 from gateway.config import CanConfig, ConfigError, GatewayConfig, load_config
+from gateway.core.ysc.gains import GainTable
 from gateway.node import GatewayNode
 from gateway.replay.compare import (
     CompareResult,
@@ -178,11 +180,12 @@ def run(args: argparse.Namespace) -> int:
 def _replay_all(args: argparse.Namespace, progress: LogProgress) -> int:
     try:
         cfg = GatewayConfig() if args.config is None else load_config(args.config)
+        ysc_gains = load_ysc_gains(cfg, args.config)
     except ConfigError as exc:
         _err(str(exc))
         return EXIT_USAGE
     if wants_fleet(args):
-        return run_fleet_command(args, cfg)
+        return run_fleet_command(args, cfg, ysc_gains)
     codec = Codec()
     try:
         tolerances = parse_tolerances(args.tolerance, codec) if args.compare else {}
@@ -197,7 +200,7 @@ def _replay_all(args: argparse.Namespace, progress: LogProgress) -> int:
         else:
             out_dir = args.out if len(logs) == 1 else args.out / log_stem(log)
         code = _replay_one(args, log, out_dir, cfg=cfg, codec=codec, tolerances=tolerances,
-                           progress=progress)
+                           progress=progress, ysc_gains=ysc_gains)
         if code == EXIT_USAGE:
             return code
         status = max(status, code)
@@ -206,11 +209,11 @@ def _replay_all(args: argparse.Namespace, progress: LogProgress) -> int:
 
 def _replay_one(args: argparse.Namespace, log: Path, out_dir: Path, *, cfg: GatewayConfig,
                 codec: Codec, tolerances: dict[str, float | None],
-                progress: LogProgress) -> int:
+                progress: LogProgress, ysc_gains: GainTable | None = None) -> int:
     quiet: bool = args.quiet
     try:
         messages = open_log(log, args.format)
-        node = GatewayNode(cfg, codec)
+        node = GatewayNode(cfg, codec, ysc_gains=ysc_gains)
         stream: Iterator[can.Message] = progress.track(messages, log.name, messages.fraction)
         with ReplayWriter(out_dir) as writer:
             if not args.compare:

@@ -34,6 +34,7 @@ from rich.progress import (
 )
 
 from gateway.config import GatewayConfig
+from gateway.core.ysc.gains import GainTable
 from gateway.replay.compare import parse_tolerances
 from gateway.replay.fleet import (
     FLEET_CSV,
@@ -90,7 +91,8 @@ def _line(done: int, total: int, row: FleetRow) -> str:
             f"{row.faults} faults{diverged}, {row.wall_s:.1f} s{warning}")
 
 
-def run_fleet_command(args: argparse.Namespace, cfg: GatewayConfig) -> int:
+def run_fleet_command(args: argparse.Namespace, cfg: GatewayConfig,
+                      ysc_gains: GainTable | None = None) -> int:
     """Run the fleet replay that ``args`` asks for with ``cfg``; return the exit code.
 
     Reads ``logs``, ``out``, ``format``, ``channel``, ``no_plot``, ``jobs``,
@@ -109,7 +111,7 @@ def run_fleet_command(args: argparse.Namespace, cfg: GatewayConfig) -> int:
         logs = expand_logs(args.logs, exclude=out_dir)
         tasks = plan(logs, out_dir, cfg, fmt=args.format, channel=args.channel,
                      plot=not args.no_plot, compare=compare, tolerances=tolerances,
-                     settle_s=float(getattr(args, "settle", 0.0)))
+                     settle_s=float(getattr(args, "settle", 0.0)), ysc_gains=ysc_gains)
     except (FleetError, ValueError) as exc:
         print(f"asr-gateway replay: {exc}", file=sys.stderr)
         return EXIT_USAGE

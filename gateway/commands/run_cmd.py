@@ -13,6 +13,7 @@ import re
 import sys
 from pathlib import Path
 
+from gateway.commands.ysc_table import load_ysc_gains
 from gateway.config import ConfigError, load_config
 from gateway.service.logs import configure_logging
 
@@ -70,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
     path: Path = args.config
     try:
         cfg = load_config(path)
+        ysc_gains = load_ysc_gains(cfg, path)
     except ConfigError as exc:
         print(exc.render(), file=sys.stderr)
         return EXIT_CONFIG_ERROR
@@ -86,4 +88,4 @@ def run(args: argparse.Namespace) -> int:
         except RecordingError as exc:
             print(f"asr-gateway run: {exc}", file=sys.stderr)
             return EXIT_CONFIG_ERROR
-    return asyncio.run(serve(cfg, path, dict(os.environ), recording))
+    return asyncio.run(serve(cfg, path, dict(os.environ), recording, ysc_gains=ysc_gains))

@@ -274,7 +274,7 @@ class GatewayCore:
         "_limits_key", "_machine", "_map", "_mask", "_monitor", "_msr_cap", "_params",
         "_pending", "_ref", "_ref_sent", "_ref_sent_speed", "_request_in", "_request_nm",
         "_request_ref", "_reverse", "_shutdown", "_state", "_stopped", "_sup", "_vcu_fall",
-        "_vcu_was_valid",
+        "_vcu_was_valid", "_yaw_ceiling",
     )
 
     def __init__(self, cfg: GatewayConfig, cycle_times_s: Mapping[str, float] | None = None,
@@ -341,8 +341,21 @@ class GatewayCore:
         self._command = InverterCommand(_STANDBY_MODE, enable=False, torque_command_nm=0.0,
                                         iq_command_a=0.0, id_command_a=0.0,
                                         motoring_torque_limit_nm=0.0, regen_torque_limit_nm=0.0)
+        # The generic yaw controller's motor torque ceiling (Nm, forward drive), None: none.
+        self._yaw_ceiling: float | None = None
 
     # ----------------------------------------------------------------- entry points
+
+    def set_yaw_ceiling(self, ceiling_nm: float | None) -> None:
+        """Set the generic yaw controller's torque ceiling (Nm, >= 0; None: none).
+
+        It acts like an ASR fast-path target from the next cycle on: the command stays at
+        or below it while it is below the driver's demand, and rises at the recovery rate
+        once it is lifted. Only in forward drive (yaw control is for driving forward) and
+        never below 0 Nm (a torque reduction, not a braking request). The ESP's own
+        request and its acknowledge are unaffected; a lower ESP target still wins.
+        """
+        self._yaw_ceiling = None if ceiling_nm is None else max(ceiling_nm, 0.0)
 
     def on_frame(self, result: DecodeResult, now_s: float) -> CoreOutput | None:
         """Record one receive result; a fresh output for ASR, VCU_Demand and INV_Status frames."""
@@ -578,6 +591,11 @@ class GatewayCore:
         else:
             asr_on = msr_on = False
             fast_nm = slow_nm = msr_nm = self._full_nm
+        yaw = self._yaw_ceiling
+        if yaw is not None and yaw < demand and not to_zero and not self._reverse:
+            if not asr_on:  # yaw control alone: no slow-path target but the full torque
+                asr_on, slow_nm = True, self._full_nm
+            fast_nm = fast_nm if fast_nm < yaw else yaw
         msr_nm = msr_nm if msr_nm < self._msr_cap else self._msr_cap
         env = self._env
         self._state = state = self._adapt(self._params, _tuple_new(AdaptationInputs, (

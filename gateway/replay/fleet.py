@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from gateway.config import GatewayConfig
+from gateway.core.ysc.gains import GainTable
 from gateway.node import GatewayNode
 from gateway.replay.compare import CompareResult, DivergenceWriter, replay_compared
 from gateway.replay.outputs import Column, ReplayWriter
@@ -96,6 +97,7 @@ class FleetTask:
     compare: bool = False
     tolerances: dict[str, float | None] | None = None
     settle_s: float = 0.0
+    ysc_gains: GainTable | None = None  # the gain table of ysc.mode = "generic"
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,11 +212,11 @@ def output_names(logs: Sequence[Path]) -> list[str]:
 def plan(logs: Sequence[Path], out_dir: Path, cfg: GatewayConfig, *, fmt: str | None = None,
          channel: str | None = None, plot: bool = False, compare: bool = False,
          tolerances: dict[str, float | None] | None = None,
-         settle_s: float = 0.0) -> list[FleetTask]:
+         settle_s: float = 0.0, ysc_gains: GainTable | None = None) -> list[FleetTask]:
     """One :class:`FleetTask` per log, writing into ``out_dir / NAME`` (:func:`output_names`)."""
     root = out_dir.resolve()
     return [FleetTask(str(log), str(log.resolve()), str(root / name), cfg, fmt, channel, plot,
-                      compare, tolerances, settle_s)
+                      compare, tolerances, settle_s, ysc_gains)
             for log, name in zip(logs, output_names(logs), strict=True)]
 
 
@@ -246,7 +248,7 @@ def _replay(task: FleetTask, start: float) -> FleetRow:
     codec = _codec()
     path, out_dir = Path(task.path), Path(task.out_dir)
     messages = open_log(path, task.fmt)
-    node = GatewayNode(task.cfg, codec)
+    node = GatewayNode(task.cfg, codec, ysc_gains=task.ysc_gains)
     divergences = None
     with ReplayWriter(out_dir) as writer:
         if not task.compare:

@@ -15,6 +15,7 @@ import can
 
 from gateway import __version__
 from gateway.config import GatewayConfig
+from gateway.core.ysc.gains import GainTable
 from gateway.node import GatewayNode
 from gateway.service import events as ev
 from gateway.service.bridge import Bridge
@@ -40,6 +41,7 @@ def build_bridge(
     clock: Callable[[], float] = time.monotonic,
     wall_clock: Callable[[], float] = time.time,
     mqtt_client_factory: ClientFactory = aiomqtt_client,
+    ysc_gains: GainTable | None = None,
 ) -> tuple[Bridge, EventLog]:
     """Build the bridge for ``cfg``: node, bus factory, notifier and watchdog from ``env``.
 
@@ -49,8 +51,9 @@ def build_bridge(
     ``clock`` (monotonic s) and ``wall_clock`` (s, the clock of receive stamps) are the
     system's; tests pass virtual ones. With ``mqtt.enabled`` the bridge gets a telemetry
     publisher whose clients ``mqtt_client_factory`` builds (aiomqtt's; tests pass fakes).
+    ``ysc_gains``: the checked gain table of ``ysc.mode = "generic"``.
     """
-    node = GatewayNode(cfg, Codec())
+    node = GatewayNode(cfg, Codec(), ysc_gains=ysc_gains)
     factory = bus_factory or functools.partial(open_bus, cfg.can,
                                                receive_ids=node.accepted_ids)
     log = EventLog(get_logger("gateway.service"), RateLimiter(RATE_LIMIT_INTERVAL_S).allow)
@@ -73,12 +76,14 @@ def build_bridge(
 
 
 async def serve(cfg: GatewayConfig, config_path: Path, env: Mapping[str, str],
-                recording: RecordingOptions | None = None) -> int:
+                recording: RecordingOptions | None = None, *,
+                ysc_gains: GainTable | None = None) -> int:
     """Run the gateway until a stop signal has been handled; return the exit code (0).
 
     ``recording`` (``--record``): the bus traffic also goes to rotating log files.
+    ``ysc_gains``: the checked gain table of ``ysc.mode = "generic"``.
     """
-    bridge, log = build_bridge(cfg, env)
+    bridge, log = build_bridge(cfg, env, ysc_gains=ysc_gains)
     if recording is not None:
         bridge.recorder = service_recorder(recording, cfg.can, log)
         bridge.recorder.start()

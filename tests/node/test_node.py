@@ -101,10 +101,16 @@ def _drive(node: GatewayNode, partners: Partners, cycles: int, *, first: int = 0
 
 
 def test_accepted_ids_are_the_dbc_receive_set_of_the_gateway() -> None:
-    """The node accepts exactly the messages whose DBC receivers name the gateway."""
+    """The node accepts exactly the messages whose DBC receivers name the gateway.
+
+    The ESP's sensor frames name it too, for the generic yaw controller; without it
+    (the default ``ysc.mode = "esp"``) they are not the gateway's.
+    """
     db = CODEC.database
     node = GatewayNode(CFG, CODEC)
-    dbc_set = {m.frame_id for m in db.messages if GATEWAY_NODE in m.receivers}
+    ysc_inputs = {"ESP_WheelSpeeds", "ESP_Dynamics", "ESP_Steering"}
+    dbc_set = {m.frame_id for m in db.messages
+               if GATEWAY_NODE in m.receivers and m.name not in ysc_inputs}
     assert node.accepted_ids == dbc_set
     # The frames the core consumes, by their DBC names.
     assert {db.get_message_by_frame_id(i).name for i in node.accepted_ids} == {
