@@ -85,8 +85,10 @@ COLUMNS: tuple[Column, ...] = (
            "the gateway's count of cyclic sends that missed their deadline (GW_Diagnostics)"),
     Column("esp_brake_intervention", "-", "1 = ESP brake intervention (traction/yaw)"),
     Column("esp_degraded", "-", "1 = ESP without engine intervention (degraded)"),
-    Column("r_nom_radps", "rad/s", "nominal yaw rate of eq. (21) for delta and vx"),
-    Column("beta_nom_rad", "rad", "nominal side slip of eq. (23) for delta and vx"),
+    Column("r_nom_radps", "rad/s", "nominal yaw rate of eq. (21) for delta and vx, limited by "
+           "(22) with the road's friction"),
+    Column("beta_nom_rad", "rad", "nominal side slip of eq. (23) for delta and vx, limited by "
+           "(24) with the road's friction"),
     Column("yaw_rate_single_track_radps", "rad/s",
            "yaw rate of the linear single-track model (1) driven with the same delta and vx"),
     Column("ay_single_track_mps2", "m/s^2", "lateral acceleration of the single-track model"),
@@ -105,7 +107,19 @@ COLUMNS: tuple[Column, ...] = (
     *(Column(f"wheel_lift_{w}", "-", f"1 = wheel {_WN[w]} lifted: its load reached 0")
       for w in _W),
     Column("roll_rad", "rad", "body roll angle, positive right side down (ISO 8855)"),
+    Column("ysc_active", "-", "1 = the yaw stability controller intervenes (in the ESP or "
+           "the gateway's generic mode; 0 without one)"),
+    Column("ysc_yaw_moment_nm", "Nm", "corrective yaw moment M = K e of eq. (25), "
+           "counter-clockwise positive"),
+    Column("ysc_side_slip_estimate_rad", "rad", "the controller's Kalman estimate of the side "
+           "slip beta"),
+    Column("ysc_case", "-", "the row of the paper's Table 2 that chose the braked wheel "
+           "(0: none)"),
 )
+
+YSC_COLUMN_NAMES: tuple[str, ...] = ("ysc_active", "ysc_yaw_moment_nm",
+                                     "ysc_side_slip_estimate_rad", "ysc_case")
+"""The yaw stability controller's columns."""
 
 TYRE_COLUMN_NAMES: tuple[str, ...] = (
     *(f"{q}_{w}{unit}" for q, unit in (("fx", "_n"), ("fy", "_n"), ("fz", "_n"),

@@ -38,8 +38,8 @@ def feed(esp: EspEcu, *, ack: bool, driver_pct: float | None = 100.0,
          actual_pct: float | None = 100.0, msr_ack: bool = False,
          state: InterventionState = InterventionState.NONE, max_pct: float = 100.0,
          min_pct: float = -77.0) -> None:
-    esp.receive(decoded(TorqueFeedback(ack, msr_ack, state, actual_pct, driver_pct)))
-    esp.receive(decoded(TorqueLimits(max_pct, min_pct, REF_NM)))
+    esp.receive(decoded(TorqueFeedback(ack, msr_ack, state, actual_pct, driver_pct)), 0.0)
+    esp.receive(decoded(TorqueLimits(max_pct, min_pct, REF_NM)), 0.0)
 
 
 def settle(esp: EspEcu, cycles: int = 12, **kw: float | bool) -> None:
@@ -176,7 +176,7 @@ def test_rejected_frames_do_not_refresh_the_feedback() -> None:
     esp = new_esp()
     bad = DecodeError("GW_TorqueFeedback", 0xA8, DecodeErrorKind.CRC, "CRC mismatch", 0.0)
     for _ in range(8):
-        esp.receive(bad)
+        esp.receive(bad, 0.0)
         out = esp.cycle(0.0, sensors(20.0, 20.0, 20.0, 20.0))
     assert esp.rx_errors == 8
     assert out.status.degraded_reason is DegradedReason.FEEDBACK_LOST

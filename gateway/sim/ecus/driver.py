@@ -48,6 +48,28 @@ class SpeedController:
         return (0.0 if brake > 0.0 else pedal), brake
 
 
+# The transition's shape, the quintic smoothstep s(u) = 10 u^3 - 15 u^4 + 6 u^5 on
+# u in [0, 1]: the lowest-order polynomial with s, s' and s'' matching the straight
+# pieces at both ends (s = 0 / 1, s' = s'' = 0), so the path's offset, slope and
+# curvature are continuous. The half cosine it replaces ends with a curvature step,
+# which the driver's curvature feedforward turns into a kink of the steering wheel
+# angle. Its peak |s''| is 5.77 (half cosine 4.93). The septic
+# 35 u^4 - 84 u^5 + 70 u^6 - 20 u^7 would also make the curvature rate continuous, but
+# its peak |s''| is 7.51: 30 % more lateral acceleration on the same length, which on
+# the ISO 3888-1 track at 80 km/h leaves the body 0.03 m from the cones instead of
+# 0.2 m. The curvature-rate step at the quintic's ends needs no cure: the driver's arm
+# lag turns it into a step of the wheel's acceleration, the wheel's rate stays continuous.
+
+
+def smoothstep(u: float) -> tuple[float, float, float]:
+    """Return ``(s, ds/du, d2s/du2)`` of the quintic smoothstep at ``u`` (clamped to [0, 1])."""
+    u = min(max(u, 0.0), 1.0)
+    u2 = u * u
+    return (u2 * u * (10.0 + u * (-15.0 + 6.0 * u)),
+            30.0 * u2 * (1.0 - u) * (1.0 - u),
+            60.0 * u * (1.0 - u) * (1.0 - 2.0 * u))
+
+
 @dataclass(frozen=True, slots=True)
 class Transition:
     """A lateral move of the path from ``y_from_m`` to ``y_to_m`` over ``[x_start_m, x_end_m]``."""
@@ -57,11 +79,17 @@ class Transition:
     y_from_m: float
     y_to_m: float
 
+    @property
+    def length_m(self) -> float:
+        """Length of the transition along x (m)."""
+        return self.x_end_m - self.x_start_m
+
 
 class LanePath:
-    """A path ``y(x)`` made of straight pieces joined by half-cosine transitions.
+    """A path ``y(x)`` made of straight pieces joined by quintic-smoothstep transitions.
 
-    The half cosine starts and ends with zero slope; between transitions ``y`` holds.
+    Between transitions ``y`` holds; at every joint ``y``, ``dy/dx`` and ``d2y/dx2``
+    are continuous (the path is C2), so its curvature has no steps.
     """
 
     def __init__(self, y_start_m: float, transitions: Sequence[Transition]) -> None:
@@ -88,32 +116,27 @@ class LanePath:
             y = tr.y_to_m
         return None, y
 
-    def y(self, x_m: float) -> float:
-        """Lateral position of the path at ``x_m`` (m)."""
+    def derivatives(self, x_m: float) -> tuple[float, float, float]:
+        """Return ``(y, dy/dx, d2y/dx2)`` of the path at ``x_m`` (m, -, 1/m)."""
         tr, y_hold = self._segment(x_m)
         if tr is None:
-            return y_hold
-        u = (x_m - tr.x_start_m) / (tr.x_end_m - tr.x_start_m)
-        return tr.y_from_m + (tr.y_to_m - tr.y_from_m) * 0.5 * (1.0 - math.cos(math.pi * u))
+            return y_hold, 0.0, 0.0
+        length = tr.length_m
+        rise = tr.y_to_m - tr.y_from_m
+        s, ds, d2s = smoothstep((x_m - tr.x_start_m) / length)
+        return tr.y_from_m + rise * s, rise * ds / length, rise * d2s / (length * length)
+
+    def y(self, x_m: float) -> float:
+        """Lateral position of the path at ``x_m`` (m)."""
+        return self.derivatives(x_m)[0]
 
     def slope(self, x_m: float) -> float:
         """``dy/dx`` of the path at ``x_m``."""
-        tr, _ = self._segment(x_m)
-        if tr is None:
-            return 0.0
-        length = tr.x_end_m - tr.x_start_m
-        u = (x_m - tr.x_start_m) / length
-        return (tr.y_to_m - tr.y_from_m) * 0.5 * math.pi / length * math.sin(math.pi * u)
+        return self.derivatives(x_m)[1]
 
     def curvature(self, x_m: float) -> float:
         """Signed curvature of the path at ``x_m`` (1/m, positive turning left)."""
-        tr, _ = self._segment(x_m)
-        if tr is None:
-            return 0.0
-        length = tr.x_end_m - tr.x_start_m
-        u = (x_m - tr.x_start_m) / length
-        d2 = (tr.y_to_m - tr.y_from_m) * 0.5 * (math.pi / length) ** 2 * math.cos(math.pi * u)
-        d1 = self.slope(x_m)
+        _, d1, d2 = self.derivatives(x_m)
         return d2 / math.pow(1.0 + d1 * d1, 1.5)
 
 

@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from gateway.sim.ecus.esp_brake_request import BrakeGains, BrakeRequestExecutor
 from gateway.sim.ecus.esp_supervision import (
     DegradedReason,
     GatewaySupervision,
@@ -57,10 +58,11 @@ from gateway.sim.ecus.yaw_hook import (
     YawInputs,
     YawIntervention,
 )
-from gateway.sim.params import VehicleParams
+from gateway.sim.params import VehicleParams, default_vehicle_params
 from gateway.wire.decode_result import Decoded, DecodeResult
 from gateway.wire.frames import (
     AsrRequest,
+    BrakeRequest,
     EspDynamics,
     EspSteering,
     Frame,
@@ -102,11 +104,15 @@ class EspTuning:
 
     traction: TractionTuning = field(default_factory=TractionTuning)
     supervision: SupervisionTuning = field(default_factory=SupervisionTuning)
+    # Brake system coding for GW_BrakeRequest (torques to pressures): the project's van.
+    brakes: BrakeGains = field(
+        default_factory=lambda: BrakeGains.for_vehicle(default_vehicle_params()))
 
     @classmethod
     def for_vehicle(cls, params: VehicleParams) -> EspTuning:
-        """Default calibration with the driveline constants of ``params``."""
-        return cls(traction=TractionTuning.for_vehicle(params))
+        """Default calibration with the driveline and brake constants of ``params``."""
+        return cls(traction=TractionTuning.for_vehicle(params),
+                   brakes=BrakeGains.for_vehicle(params))
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,6 +150,7 @@ class EspEcu:
         self.yaw_controller: YawController = yaw_controller or NoYawControl()
         self._traction = TractionController(self.tuning.traction)
         self._supervision = GatewaySupervision(self.tuning.supervision)
+        self.brake_requests = BrakeRequestExecutor(self.tuning.brakes)
         self._sent_asr = False
         self._sent_msr = False
         self.rx_errors = 0  # rejected gateway frames (CRC, counter, SNA, range ...)
@@ -159,14 +166,17 @@ class EspEcu:
         """The latest valid ``GW_TorqueFeedback`` (None before the first)."""
         return self._supervision.feedback
 
-    def receive(self, result: DecodeResult) -> None:
-        """Take one decoded (or rejected) frame addressed to the ESP."""
+    def receive(self, result: DecodeResult, now_s: float) -> None:
+        """Take one decoded (or rejected) frame addressed to the ESP, received at ``now_s``."""
         if not isinstance(result, Decoded):
-            if result.message_name in ("GW_TorqueFeedback", "GW_TorqueLimits"):
+            if result.message_name in ("GW_TorqueFeedback", "GW_TorqueLimits",
+                                       "GW_BrakeRequest"):
                 self.rx_errors += 1
             return
         frame = result.frame
-        if isinstance(frame, TorqueFeedback):
+        if isinstance(frame, BrakeRequest):
+            self.brake_requests.on_request(frame, now_s)
+        elif isinstance(frame, TorqueFeedback):
             self._supervision.on_feedback(frame)
         elif isinstance(frame, TorqueLimits):
             self._supervision.on_limits(frame)
@@ -207,8 +217,11 @@ class EspEcu:
             driver_torque_nm=driver_nm if sup.feedback is not None else None,
         ))
 
-        brake = Quad(*(max(a, b, 0.0) for a, b in zip(demand.brake_bar, yaw.brake_bar,
-                                                       strict=True)))
+        # Per wheel the highest of traction control, the ESP's own yaw control and the
+        # gateway's GW_BrakeRequest (generic YSC) wins.
+        external = self.brake_requests.pressures_bar(now_s)
+        brake = Quad(*(max(a, b, c, 0.0) for a, b, c in zip(demand.brake_bar, yaw.brake_bar,
+                                                             external, strict=True)))
         asr = engine_ok and (demand.asr_active or yaw.torque_limit_nm is not None)
         msr = engine_ok and demand.msr_active and not asr
         fast_pct = slow_pct = NO_REDUCTION_PCT
@@ -274,6 +287,7 @@ class EspEcu:
     def reset(self) -> None:
         """Start the next drive cycle (ignition): clear latched faults and controller state."""
         self._supervision.reset()
+        self.brake_requests.reset()
         self._traction = TractionController(self.tuning.traction)
         self._sent_asr = self._sent_msr = False
         self._degraded = False

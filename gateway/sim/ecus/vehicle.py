@@ -13,20 +13,21 @@ from __future__ import annotations
 import math
 
 from gateway.config import SpeedTorqueMapConfig
+from gateway.core.ysc.controller import YscOutput
+from gateway.core.ysc.reference import nominal_side_slip_rad, nominal_yaw_rate_radps
 from gateway.sim.ecus.esp import EspEcu, EspOutput, EspTuning
 from gateway.sim.ecus.inverter_ecu import InverterEcu
 from gateway.sim.ecus.sensors import EspSensors
 from gateway.sim.ecus.vcu import Vcu
 from gateway.sim.ecus.wheels import KPH_PER_MPS, ZERO_QUAD, Quad
 from gateway.sim.ecus.yaw_hook import YawController
+from gateway.sim.ecus.ysc_esp import EspYawControl
 from gateway.sim.models.double_track import VehicleInputs, VehicleModel, VehicleState
 from gateway.sim.models.single_track import (
     SingleTrackState,
     lateral_acceleration_mps2,
     single_track_params,
     single_track_step,
-    steady_state_side_slip_rad,
-    steady_state_yaw_rate_radps,
 )
 from gateway.sim.params import VehicleParams
 from gateway.sim.scenarios.base import DriverCommand, DriverView, ScenarioSetup
@@ -137,7 +138,7 @@ class SimVehicle:
         if isinstance(result, Decoded) and isinstance(result.frame, GatewayDiagnostics):
             self.gateway_state = result.frame.state
             self.gateway_diagnostics = result.frame
-        self.esp.receive(result)
+        self.esp.receive(result, now_s)
         self.inverter.receive(result, now_s)
 
     def _advance_single_track(self, snap: VehicleState) -> None:
@@ -156,8 +157,12 @@ class SimVehicle:
         self._st_state = state
         self._st_ay = lateral_acceleration_mps2(p, state, snap.delta_rad, v, mu=mu)
 
-    def trace_row(self, now_s: float) -> dict[str, float]:
-        """One row of ``trace.csv`` for the state of the last :meth:`ecu_cycle`."""
+    def trace_row(self, now_s: float, ysc: YscOutput | None = None) -> dict[str, float]:
+        """One row of ``trace.csv`` for the state of the last :meth:`ecu_cycle`.
+
+        ``ysc``: the gateway's yaw controller step (generic mode); without it the ESP's
+        own yaw controller's, if it has one.
+        """
         snap = self.snapshot
         esp = self.esp_output
         r = self._radius
@@ -208,9 +213,9 @@ class SimVehicle:
             "gateway_cycle_overruns": float(diag.cycle_overruns if diag is not None else 0),
             "esp_brake_intervention": float(esp.status.brake_intervention) if esp else 0.0,
             "esp_degraded": float(not esp.status.engine_intervention) if esp else 1.0,
-            "r_nom_radps": (steady_state_yaw_rate_radps(st, v, snap.delta_rad, mu=mu)
+            "r_nom_radps": (nominal_yaw_rate_radps(st, v, snap.delta_rad, mu)
                             if linear else 0.0),
-            "beta_nom_rad": (steady_state_side_slip_rad(st, v, snap.delta_rad, mu=mu)
+            "beta_nom_rad": (nominal_side_slip_rad(st, v, snap.delta_rad, mu)
                              if linear else 0.0),
             "yaw_rate_single_track_radps": self._st_state.yaw_rate_radps,
             "ay_single_track_mps2": self._st_ay,
@@ -222,6 +227,12 @@ class SimVehicle:
             row[f"brake_torque_{wheel}_nm"] = snap.brake_torque_nm[i]
             row[f"esp_brake_request_{wheel}_bar"] = brake_req[i]
         row.update(tyre_columns(snap, self.model.tyre_slips))
+        if ysc is None and isinstance(self.esp.yaw_controller, EspYawControl):
+            ysc = self.esp.yaw_controller.last
+        row["ysc_active"] = float(ysc is not None and ysc.active)
+        row["ysc_yaw_moment_nm"] = ysc.yaw_moment_nm if ysc is not None else 0.0
+        row["ysc_side_slip_estimate_rad"] = ysc.beta_est_rad if ysc is not None else 0.0
+        row["ysc_case"] = float(ysc.case or 0) if ysc is not None else 0.0
         if not all(math.isfinite(value) for value in row.values()):
             bad = sorted(k for k, value in row.items() if not math.isfinite(value))
             msg = f"non-finite trace values at t = {row['t_s']:.3f} s: {bad}"

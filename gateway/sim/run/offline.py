@@ -47,6 +47,8 @@ from dataclasses import dataclass
 import can
 
 from gateway.config import GatewayConfig
+from gateway.core.ysc.controller import YscOutput
+from gateway.core.ysc.gains import GainTable
 from gateway.node import GatewayNode, run_on_grid
 from gateway.sim.ecus.vehicle import ECU_CYCLE_STEPS, PHYSICS_DT_S, SimVehicle
 from gateway.sim.ecus.yaw_hook import YawController
@@ -100,6 +102,7 @@ def run_offline(
     params: VehicleParams | None = None,
     cfg: GatewayConfig | None = None,
     yaw_controller: YawController | None = None,
+    ysc_gains: GainTable | None = None,
     gateway_phase_s: float = DEFAULT_GATEWAY_PHASE_S,
     clock: Callable[[], float] = time.perf_counter,
     bus_log: BusLog | None = None,
@@ -110,13 +113,15 @@ def run_offline(
     ``clock`` measures the wall time only; the simulation never reads it. ``bus_log``
     records every frame (see the module notes); the caller closes it. ``duration_s``
     (s of scenario time) ends the run early; the criteria then judge the shorter trace.
+    ``ysc_gains``: the gain table for ``cfg.ysc.mode = "generic"`` (see
+    :mod:`gateway.sim.ysc_setup`).
     """
     params = params or default_vehicle_params()
     cfg = cfg or GatewayConfig()
     setup = scenario.setup(options, params)
     codec = Codec()
     vehicle = SimVehicle(params, cfg.speed_torque_map, setup, yaw_controller=yaw_controller)
-    gateway = GatewayNode(cfg, codec)
+    gateway = GatewayNode(cfg, codec, ysc_gains=ysc_gains)
     receives = gateway.receives
     v_tx, v_rx = Transmitter(codec), Receiver(codec)
     trace = TraceRecorder()
@@ -156,7 +161,7 @@ def run_offline(
                     bus_log.record(msg, now_s, is_rx=True)
                 deliver(gateway.on_message(msg, now_s).frames, now_s)
             if vehicle.scenario_time(now_s) >= 0.0:
-                trace.append(vehicle.trace_row(now_s))
+                trace.append(vehicle.trace_row(now_s, _ysc_output(gateway)))
                 if vehicle.finished(now_s):
                     break
                 if duration_s is not None and vehicle.scenario_time(now_s) >= duration_s:
@@ -168,6 +173,12 @@ def run_offline(
     criteria = scenario.evaluate(trace.arrays(), setup, params)
     return RunResult(scenario, setup, trace, criteria, k * PHYSICS_DT_S, wall, k, vehicle,
                      gateway, skipped)
+
+
+def _ysc_output(gateway: GatewayNode) -> YscOutput | None:
+    """Return the gateway's latest yaw controller step (generic mode), for the trace."""
+    last = gateway.ysc.last if gateway.ysc is not None else None
+    return last.output if last is not None else None
 
 
 def run_frames(
