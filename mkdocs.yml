@@ -17,6 +17,7 @@ nav:
   - Log replay: replay.md
   - Simulation: simulation.md
   - Vehicle models: vehicle-models.md
+  - Yaw stability control: ysc.md
   - Model validation: validate.md
   - SocketCAN tests (vcan): vcan.md
   - The unit under systemd: systemd-guest.md

@@ -133,6 +133,15 @@ class SwdDriver:
         return view.t_s >= completion_of_steer_s() + RUN_ON_S
 
 
+def ratio_criterion_name(delay_s: float) -> str:
+    """Name of the criterion of the yaw-rate ratio at COS + ``delay_s`` (s), as evaluated."""
+    return f"yaw rate at COS + {delay_s:g} s / first peak"
+
+
+# The name of the lateral displacement criterion, as evaluated.
+DISPLACEMENT_CRITERION = f"lateral displacement at BOS + {DISPLACEMENT_AT_S:g} s"
+
+
 def _interp(trace: Trace, column: str, t_s: float) -> float:
     return float(np.interp(t_s, trace["t_s"], trace[column]))
 
@@ -296,7 +305,7 @@ class SwdScenario:
                                 sign=instants.sign)
         criteria: list[Criterion] = []
         for delay, limit in ((1.0, RATIO_1S_MAX), (1.75, RATIO_175S_MAX)):
-            name = f"yaw rate at COS + {delay:g} s / first peak"
+            name = ratio_criterion_name(delay)
             if peak is None or t[-1] < t_cos + delay:
                 criteria.append(Criterion(name, f"<= {limit * 100:g}", None, "%",
                                           passed=False, note="not measurable"))
@@ -309,7 +318,7 @@ class SwdScenario:
         lateral = float(np.interp(t_d, t, lateral_displacement_m(trace, instants)))
         judged = float(setup.settings["amplitude_multiple"]) >= DISPLACEMENT_FROM_AMPLITUDE
         criteria.append(Criterion(
-            f"lateral displacement at BOS + {DISPLACEMENT_AT_S:g} s",
+            DISPLACEMENT_CRITERION,
             f">= {DISPLACEMENT_MIN_M:g}" if judged else "reported (below 5 A)", lateral, "m",
             (lateral >= DISPLACEMENT_MIN_M) if judged else None,
             note=f"BOS {instants.bos_s:.4f} s, COS {t_cos:.4f} s, "
