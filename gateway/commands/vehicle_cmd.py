@@ -22,6 +22,7 @@ from gateway.commands.sim_cmd import SCENARIO_NAMES, add_scenario_options, load_
 from gateway.config import ConfigError, GatewayConfig
 
 if TYPE_CHECKING:  # the simulation is imported only when the command runs
+    from gateway.sim.ecus.yaw_hook import YawController
     from gateway.sim.params import VehicleParams
     from gateway.sim.run.realtime import RealtimeResult
     from gateway.sim.scenarios.base import Scenario, ScenarioOptions
@@ -64,6 +65,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                         "and every gateway frame it receives (as Tx), stamped from the start "
                         "of the connect phase, in the format of the suffix: .log (candump -L), "
                         ".asc, .blf, .trc, .csv, .db, .mf4; .log.gz, .asc.gz, .trc.gz, .csv.gz")
+    p.add_argument("--ysc", choices=("none", "esp"), default="none",
+                   help="esp: the simulated production ESP runs its own yaw stability control "
+                        "(brakes and ASR torque requests through the gateway); none: no yaw "
+                        "control in the ESP (default). For the gateway's own controller set "
+                        "ysc.mode = \"generic\" in the gateway's configuration: the ESP "
+                        "executes the GW_BrakeRequest it sends either way")
     add_scenario_options(p)
     p.set_defaults(func=run)
 
@@ -75,6 +82,7 @@ class _Prepared:
     scenario: Scenario
     options: ScenarioOptions
     text: list[str]
+    yaw_controller: YawController | None
 
 
 def _prepare(args: argparse.Namespace) -> _Prepared | int:
@@ -86,6 +94,7 @@ def _prepare(args: argparse.Namespace) -> _Prepared | int:
         options_from_args,
         resolve_swd_a,
     )
+    from gateway.sim.ysc_setup import controller_setup  # noqa: PLC0415
 
     if args.duration_s is not None and not args.duration_s > 0.0:
         print(f"--duration-s must be positive, got {args.duration_s}", file=sys.stderr)
@@ -104,7 +113,8 @@ def _prepare(args: argparse.Namespace) -> _Prepared | int:
     except ScenarioError as exc:
         print(f"asr-gateway vehicle --scenario {args.scenario}: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    return _Prepared(cfg, params, scenario, options, scenario.criteria_text(setup, params))
+    yaw = controller_setup(args.ysc, params, cfg).yaw_controller
+    return _Prepared(cfg, params, scenario, options, scenario.criteria_text(setup, params), yaw)
 
 
 def _report(args: argparse.Namespace, prep: _Prepared, result: RealtimeResult) -> int:
@@ -187,7 +197,8 @@ def run(args: argparse.Namespace) -> int:
         result = run_realtime(bus, prep.scenario, prep.options, params=prep.params, cfg=cfg,
                               duration_s=args.duration_s,
                               connect_timeout_s=args.connect_timeout_s,
-                              stop_requested=lambda: stop["requested"], bus_log=bus_log)
+                              stop_requested=lambda: stop["requested"], bus_log=bus_log,
+                              yaw_controller=prep.yaw_controller)
     except GatewayNotFoundError as exc:
         print(f"vehicle: {exc}", file=sys.stderr)
         return EXIT_NO_GATEWAY

@@ -48,6 +48,7 @@ import can
 
 from gateway.config import GatewayConfig
 from gateway.sim.ecus.vehicle import ECU_CYCLE_S, ECU_CYCLE_STEPS, PHYSICS_DT_S, SimVehicle
+from gateway.sim.ecus.yaw_hook import YawController
 from gateway.sim.params import VehicleParams
 from gateway.sim.scenarios.base import Criterion, Scenario, ScenarioOptions, ScenarioSetup
 from gateway.sim.trace import TraceRecorder
@@ -56,6 +57,7 @@ from gateway.wire.codec import Codec, EncodeError, Receiver, Transmitter
 from gateway.wire.decode_result import DecodeError
 from gateway.wire.frames import (
     AsrRequest,
+    BrakeRequest,
     Frame,
     GatewayDiagnostics,
     GatewayState,
@@ -75,8 +77,10 @@ STALL_REBASE_S = 0.02
 # rate supervision rightly takes for a flood). Half a cycle of jitter allowance.
 MIN_FRAME_SPACING_S = 0.5 * ECU_CYCLE_S
 DEFAULT_CONNECT_TIMEOUT_S = 10.0
-# The frames the vehicle receives: everything the gateway sends.
-VEHICLE_RECEIVES = (InverterCommand, TorqueFeedback, TorqueLimits, GatewayDiagnostics)
+# The frames the vehicle receives: everything the gateway sends (GW_BrakeRequest only in
+# the gateway's generic yaw control mode; the ESP executes it).
+VEHICLE_RECEIVES = (InverterCommand, TorqueFeedback, TorqueLimits, GatewayDiagnostics,
+                    BrakeRequest)
 
 
 class GatewayNotFoundError(RuntimeError):
@@ -258,16 +262,18 @@ def run_realtime(
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
     bus_log: BusLog | None = None,
+    yaw_controller: YawController | None = None,
 ) -> RealtimeResult:
     """Run ``scenario`` against the gateway on ``bus`` in real time.
 
     ``duration_s`` caps the scenario time. ``bus_log`` records the bus (module notes);
-    the caller closes it. Raises :class:`GatewayNotFoundError` when the
-    gateway does not answer within ``connect_timeout_s``.
+    the caller closes it. ``yaw_controller``: the ESP's own yaw control (None: none).
+    Raises :class:`GatewayNotFoundError` when the gateway does not answer within
+    ``connect_timeout_s``.
     """
     setup = scenario.setup(options, params)
     codec = Codec()
-    vehicle = SimVehicle(params, cfg.speed_torque_map, setup)
+    vehicle = SimVehicle(params, cfg.speed_torque_map, setup, yaw_controller=yaw_controller)
     stats = PacingStats()
     link = _Link(bus, codec, stats, send_asr=options.asr, clock=clock, bus_log=bus_log)
     trace = TraceRecorder()
