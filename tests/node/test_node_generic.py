@@ -172,3 +172,34 @@ def test_esp_mode_ignores_the_sensor_frames() -> None:
     assert node.counters.rx_ignored - before == 3
     assert node.ysc is None
     assert not any(m.arbitration_id == BRAKE_ID for m in node.cycle(0.01, 1).frames)
+
+
+def test_a_flood_of_sensor_frames_withdraws_the_yaw_control() -> None:
+    """Frames faster than the ESP sends them (a replay, a babbling node): not honoured.
+
+    The flooded stream counts as lost, as after a timeout: the brake request goes out
+    inactive although the flood claims a yaw rate that would brake, and it stays so until
+    the sender's own rate is back for the recovery time.
+    """
+    node = GatewayNode(CFG, CODEC, ysc_gains=GAINS)
+    vehicle = Vehicle()
+    _run(node, vehicle, 150)
+    hostile = Transmitter(CODEC)
+    spin = EspDynamics(brake_active=False, yaw_rate_dps=40.0, lat_accel_mps2=0.0,
+                       long_accel_mps2=0.0, brake_pressure_bar=0.0)
+    seen = []
+    for index in range(150, 170):
+        t = index * PERIOD_S
+        step = node.cycle(t, index)
+        seen.extend(CODEC.decode(m) for m in step.frames if m.arbitration_id == BRAKE_ID)
+        for msg in vehicle.frames(t + 0.005):
+            node.on_message(msg, t + 0.005)
+        for k in range(5):  # five extra frames per cycle, each with a valid CRC and counter
+            msg = hostile.encode(spin)
+            msg.timestamp = t + 0.006 + k * 0.0005
+            node.on_message(msg, msg.timestamp)
+    requests = [d.frame for d in seen if isinstance(d, Decoded)]
+    assert len(requests) == 20
+    assert not any(isinstance(f, BrakeRequest) and f.active for f in requests)
+    assert node.ysc is not None
+    assert node.ysc.channels["ESP_Dynamics"].flooded
