@@ -75,9 +75,15 @@ def database() -> Database:
     return db
 
 
+# The ESP's sensor frames name the gateway among their receivers for its generic yaw
+# controller (ysc.mode = "generic") only; the service under test runs the default mode.
+GENERIC_YSC_INPUTS = frozenset({"ESP_WheelSpeeds", "ESP_Dynamics", "ESP_Steering"})
+
+
 def gateway_rx_ids() -> frozenset[int]:
-    """Ids of the messages whose DBC receivers name the gateway."""
-    return frozenset(m.frame_id for m in database().messages if GATEWAY_NODE in m.receivers)
+    """Ids the gateway receives in its default mode: its DBC receive set less the YSC inputs."""
+    return frozenset(m.frame_id for m in database().messages
+                     if GATEWAY_NODE in m.receivers and m.name not in GENERIC_YSC_INPUTS)
 
 
 def gateway_tx_ids() -> frozenset[int]:
