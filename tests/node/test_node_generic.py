@@ -12,7 +12,7 @@ from gateway.core.ysc.gains import GainTableError
 from gateway.core.ysc.lqr_design import design_gain_table
 from gateway.node import GatewayNode
 from gateway.wire.codec import Codec, Transmitter
-from gateway.wire.decode_result import Decoded
+from gateway.wire.decode_result import Decoded, DecodeResult
 from gateway.wire.frames import (
     AsrRequest,
     BrakeRequest,
@@ -187,7 +187,7 @@ def test_a_flood_of_sensor_frames_withdraws_the_yaw_control() -> None:
     hostile = Transmitter(CODEC)
     spin = EspDynamics(brake_active=False, yaw_rate_dps=40.0, lat_accel_mps2=0.0,
                        long_accel_mps2=0.0, brake_pressure_bar=0.0)
-    seen = []
+    seen: list[DecodeResult] = []
     for index in range(150, 170):
         t = index * PERIOD_S
         step = node.cycle(t, index)
