@@ -57,12 +57,15 @@ def _sleep_and_watch(cpu: int | None) -> int:
         os.sched_setaffinity(0, {cpu})
     stalls: list[Interval] = []
     print("ready", flush=True)
+    # Each interval runs from the end of the last one, not from the start of the sleep:
+    # a stop that falls between two sleeps (in the loop's own bytecodes) is a stall too.
+    last = time.monotonic()
     while not stopped.is_set():
-        t = time.monotonic()
         time.sleep(SLEEP_S)
         end = time.monotonic()
-        if end - t > STALL_THRESHOLD_S:
-            stalls.append((t, end))
+        if end - last > STALL_THRESHOLD_S:
+            stalls.append((last, end))
+        last = end
     print(json.dumps(stalls), flush=True)
     return 0
 
