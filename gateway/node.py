@@ -51,6 +51,7 @@ import can
 
 from gateway.config import GatewayConfig
 from gateway.core import CoreOutput, GatewayCore
+from gateway.core.events import CoreEvent
 from gateway.core.supervision import SUPERVISED
 from gateway.core.ysc.gains import GainTable
 from gateway.core.ysc.generic import INACTIVE_BRAKE_REQUEST, YSC_INPUT_FRAMES, GenericYsc
@@ -340,10 +341,12 @@ class GatewayNode:
         self._stats.record(shell.wake_s if shell.wake_s is not None else now_s)
         final = False
         ysc = self.ysc
+        ysc_events: tuple[CoreEvent, ...] = ()
         if ysc is not None:
             last = self.last_output
             step = ysc.step(now_s, last.diagnostics.driver_demand_nm if last else None)
             self.core.set_yaw_ceiling(step.torque_ceiling_nm)
+            ysc_events = step.events
         if self._stop_started_s is None:
             out = self.core.tick(now_s)
             diag = False
@@ -351,6 +354,8 @@ class GatewayNode:
             out = self.core.shutdown(now_s)
             final = out.safe_to_stop or now_s - self._stop_started_s >= self._stop_ramp_max_s
             diag = final  # the last cycle also sends the diagnostics
+        if ysc_events:  # the yaw controller's interventions go with the core's events
+            out = dataclasses.replace(out, events=out.events + ysc_events)
         self.last_output = out
         frames, failures = self._cycle_frames(out, index, diag=diag, shell=shell)
         return NodeStep(frames, out, None, failures, now_s, final=final)

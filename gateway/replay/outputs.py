@@ -4,9 +4,10 @@
 empty cell is a value the gateway had not received yet (no valid frame of that
 partner so far). ``events.jsonl`` holds one JSON object per line:
 
-* ``{"event": "intervention", "name": "asr"|"msr", "start_s", "end_s", "duration_s",
+* ``{"event": "intervention", "name": "asr"|"msr"|"ysc", "start_s", "end_s", "duration_s",
   "peak_nm"}``: an intervention, written when it ends; ``peak_nm`` is its peak torque
-  reduction (ASR) or increase (MSR) in Nm. One still running at the end of the log is
+  reduction (ASR), increase (MSR) or, for the generic yaw controller (``ysc``), its
+  peak corrective yaw moment |M|, all in Nm. One still running at the end of the log is
   written with ``"end_s": null`` and the duration up to the last cycle.
 * ``{"event": KIND, "time_s", "name", "detail"}`` for every other event of the core:
   ``fault_raised``/``fault_cleared`` (name: the fault-table row), ``monitor_trip``,

@@ -71,6 +71,11 @@ FOLDED_KINDS: Final = frozenset({
 FOLD_INTERVAL_S = 1.0
 FOLD_BURST = 4
 
+# What the peak of an ended intervention is, by its name: ASR reduces the torque, MSR
+# raises it, the generic yaw controller corrects with a yaw moment (|M|, Nm).
+PEAK_FIELDS: Final[dict[str, str]] = {
+    "asr": "peak_reduction_nm", "msr": "peak_increase_nm", "ysc": "peak_yaw_moment_nm"}
+
 # Core event kind -> (log level, event name).
 _CORE_EVENTS: Final[dict[EventKind, tuple[str, str]]] = {
     EventKind.INTERVENTION_STARTED: ("info", INTERVENTION_START),
@@ -99,8 +104,9 @@ def fold_key(item: CoreEvent) -> str:
 def describe_core_event(item: object) -> tuple[str, str, dict[str, object]]:
     """Turn a core event into (level, event name, fields).
 
-    Interventions carry the peak reduction (Nm) and the duration (s) when they end;
-    faults carry the fault-table row id.
+    Interventions carry their peak (Nm: the reduction of ASR, the increase of MSR, the
+    corrective yaw moment of the generic yaw controller, :data:`PEAK_FIELDS`) and the
+    duration (s) when they end; faults carry the fault-table row id.
     """
     if not isinstance(item, CoreEvent):
         return "error", "core.unknown_event", {"item": repr(item)}
@@ -113,8 +119,7 @@ def describe_core_event(item: object) -> tuple[str, str, dict[str, object]]:
     else:
         fields["name"] = item.name
     if item.kind is EventKind.INTERVENTION_ENDED:
-        fields["peak_reduction_nm" if item.name == "asr" else "peak_increase_nm"] = round(
-            item.peak_nm, 2)
+        fields[PEAK_FIELDS.get(item.name, "peak_increase_nm")] = round(item.peak_nm, 2)
         fields["duration_s"] = round(item.duration_s, 3)
     if item.kind is EventKind.CLOCK_INVALID or item.kind is EventKind.CLOCK_BACKWARDS:
         fields["clock"] = item.kind.value

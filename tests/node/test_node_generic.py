@@ -8,6 +8,7 @@ import can
 import pytest
 
 from gateway.config import GatewayConfig, YscConfig
+from gateway.core.events import CoreEvent, EventKind
 from gateway.core.ysc.gains import GainTableError
 from gateway.core.ysc.lqr_design import design_gain_table
 from gateway.node import GatewayNode
@@ -77,12 +78,18 @@ class Vehicle:
 
 
 def _run(node: GatewayNode, vehicle: Vehicle, cycles: int, first: int = 0,
+         events: list[CoreEvent] | None = None,
          ) -> list[tuple[InverterCommand, BrakeRequest | None]]:
-    """Cycles with the vehicle's frames 5 ms after each; (command, brake request) per cycle."""
+    """Cycles with the vehicle's frames 5 ms after each; (command, brake request) per cycle.
+
+    ``events`` collects the events of the cycles' outputs.
+    """
     seen = []
     for index in range(first, first + cycles):
         t = index * PERIOD_S
         step = node.cycle(t, index)
+        if events is not None and step.output is not None:
+            events.extend(step.output.events)
         decoded = [CODEC.decode(m) for m in step.frames]
         frames = [d.frame for d in decoded if isinstance(d, Decoded)]
         cmd = next(f for f in frames if isinstance(f, InverterCommand))
@@ -203,3 +210,40 @@ def test_a_flood_of_sensor_frames_withdraws_the_yaw_control() -> None:
     assert not any(isinstance(f, BrakeRequest) and f.active for f in requests)
     assert node.ysc is not None
     assert node.ysc.channels["ESP_Dynamics"].flooded
+
+
+def test_an_intervention_is_reported_with_its_peak_moment_and_wheels() -> None:
+    """INTERVENTION_STARTED and _ENDED named ysc, as ASR and MSR ones are reported."""
+    node = GatewayNode(CFG, CODEC, ysc_gains=GAINS)
+    vehicle = Vehicle()
+    events: list[CoreEvent] = []
+    _run(node, vehicle, 150, events=events)
+    assert not [e for e in events if e.name == "ysc"]
+    vehicle.yaw_rate_dps = 25.0
+    _run(node, vehicle, 30, first=150, events=events)
+    vehicle.yaw_rate_dps = 0.0
+    _run(node, vehicle, 100, first=180, events=events)
+    ysc = [e for e in events if e.name == "ysc"]
+    assert [e.kind for e in ysc] == [EventKind.INTERVENTION_STARTED,
+                                     EventKind.INTERVENTION_ENDED]
+    start, end = ysc
+    assert 1.5 <= start.time_s <= 1.55  # the first cycle after the spin began
+    assert end.duration_s == pytest.approx(end.time_s - start.time_s)
+    assert end.peak_nm > 1000.0  # |M| of a 25 deg/s error at 22 m/s
+    assert "braked FR" in end.detail or "braked RR" in end.detail
+    assert "FL" not in end.detail
+    assert "RL" not in end.detail
+
+
+def test_an_intervention_ended_by_lost_inputs_says_so() -> None:
+    node = GatewayNode(CFG, CODEC, ysc_gains=GAINS)
+    vehicle = Vehicle()
+    events: list[CoreEvent] = []
+    _run(node, vehicle, 150)
+    vehicle.yaw_rate_dps = 25.0
+    _run(node, vehicle, 30, first=150, events=events)
+    vehicle.sensors = False
+    _run(node, vehicle, 10, first=180, events=events)
+    end = [e for e in events if e.name == "ysc" and e.kind is EventKind.INTERVENTION_ENDED]
+    assert len(end) == 1
+    assert end[0].detail.endswith("ended: inputs lost")

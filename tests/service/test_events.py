@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import pytest
+
 from gateway.core.events import CoreEvent, EventKind
 from gateway.service import events as ev
 from gateway.service.events import EventLog, TransitionFolder, describe_core_event
@@ -43,6 +45,19 @@ def test_intervention_end_carries_peak_and_duration() -> None:
     assert fields["peak_reduction_nm"] == 41.23
     assert fields["duration_s"] == 0.812
     assert fields["intervention"] == "asr"
+
+
+@pytest.mark.parametrize(("name", "field"), [
+    ("asr", "peak_reduction_nm"), ("msr", "peak_increase_nm"), ("ysc", "peak_yaw_moment_nm")])
+def test_each_kind_of_intervention_names_its_peak(name: str, field: str) -> None:
+    """ASR's peak is a reduction, MSR's an increase, the yaw controller's a yaw moment."""
+    _, _, fields = describe_core_event(
+        CoreEvent(EventKind.INTERVENTION_ENDED, 5.0, name, peak_nm=4321.04, duration_s=0.5,
+                  detail="braked FR"))
+    peaks = {k for k in fields if k.startswith("peak_")}
+    assert peaks == {field}
+    assert fields[field] == 4321.04
+    assert fields["detail"] == "braked FR"
 
 
 def test_fault_events_name_the_fault_row() -> None:

@@ -84,6 +84,14 @@ def test_every_payload_kind_validates_against_the_committed_schema() -> None:
     event = json.loads(encode.event_json("car-7", feed.events.pop()))
     validator.validate(event)
     assert event["peak_reduction_nm"] == 22.5
+    assert event["peak_yaw_moment_nm"] is None
+    feed.on_event(CoreEvent(EventKind.INTERVENTION_ENDED, 3.0, "ysc", peak_nm=4100.0,
+                            duration_s=0.4, detail="braked FR"), 0, 1.7e9)
+    ysc_event = json.loads(encode.event_json("car-7", feed.events.pop()))
+    validator.validate(ysc_event)
+    assert ysc_event["peak_yaw_moment_nm"] == 4100.0
+    assert ysc_event["peak_reduction_nm"] is None
+    assert ysc_event["peak_increase_nm"] is None
     feed.on_cycle(out, 0.0, 0.0, 1.7e9)  # type: ignore[arg-type]
     assert feed.on_cycle(out, 1.0, 1.0, 1.7e9)  # type: ignore[arg-type]
     feed.health(COUNTERS, 1.0, 1.7e9)

@@ -7,6 +7,11 @@ timeout, error bound, arrival rate, recovery over time), and runs the
 is a motor torque ceiling for the core and a ``GW_BrakeRequest`` for the ESP, which
 executes the brake torques with its hydraulics.
 
+Each intervention is reported as the core reports ASR and MSR ones: an
+``INTERVENTION_STARTED`` and an ``INTERVENTION_ENDED`` event named ``"ysc"``, the end
+with its duration, its peak corrective yaw moment |M| (Nm, as ``peak_nm``) and, in its
+detail, the braked wheels, the largest brake torque and the rows of Table 2 used.
+
 Trust no partner: while any sensor stream is lost (never received, stale, too many
 errors, flooded) the controller is reset and the gateway sends an inactive brake
 request and no torque ceiling. That withdraws the yaw control service, never the
@@ -22,6 +27,7 @@ from dataclasses import dataclass
 from typing import Final
 
 from gateway.config import GatewayConfig
+from gateway.core.events import CoreEvent, EventKind
 from gateway.core.supervision import FRESHNESS_JITTER_CYCLES, IMPLAUSIBLE_KINDS, Channel
 from gateway.core.ysc.controller import YawStabilityController, YscMeasurements, YscOutput
 from gateway.core.ysc.gains import GainTable
@@ -44,6 +50,9 @@ BRAKE_TORQUE_MAX_NM: Final = 4000.0
 DT_MAX_S: Final = 0.05
 INACTIVE_BRAKE_REQUEST: Final = BrakeRequest(active=False, fl_nm=0.0, fr_nm=0.0, rl_nm=0.0,
                                              rr_nm=0.0)
+#: The name of the yaw controller's interventions among the core's events (beside asr, msr).
+YSC_EVENT_NAME: Final = "ysc"
+_WHEEL_NAMES: Final = ("FL", "FR", "RL", "RR")
 
 
 def reference_speed_mps(rl_kph: float, rr_kph: float, yaw_rate_radps: float,
@@ -66,6 +75,38 @@ class YscStep:
     torque_ceiling_nm: float | None  # motor-shaft ceiling for the core; None: no reduction
     output: YscOutput | None  # the controller's step; None while an input is lost
     inputs_valid: bool
+    # An intervention that started or ended this cycle (INTERVENTION_STARTED/ENDED, "ysc").
+    events: tuple[CoreEvent, ...] = ()
+
+
+@dataclass(slots=True)
+class _Episode:
+    """One intervention while it lasts: when it began and its largest values."""
+
+    start_s: float
+    peak_moment_nm: float = 0.0  # largest |M| (Nm)
+    peak_brake_nm: float = 0.0  # largest brake torque requested at one wheel (Nm)
+    wheels: set[str] | None = None
+    cases: set[int] | None = None
+
+    def record(self, out: YscOutput) -> None:
+        """Fold one active step into the episode's peaks."""
+        self.peak_moment_nm = max(self.peak_moment_nm, abs(out.yaw_moment_nm))
+        if self.wheels is None or self.cases is None:
+            self.wheels, self.cases = set(), set()
+        for name, torque in zip(_WHEEL_NAMES, out.brake_torque_nm, strict=True):
+            if torque > 0.0:
+                self.wheels.add(name)
+                self.peak_brake_nm = max(self.peak_brake_nm, torque)
+        if out.case is not None:
+            self.cases.add(out.case)
+
+    def summary(self) -> str:
+        """Describe the episode in words, for the end event."""
+        wheels = ", ".join(w for w in _WHEEL_NAMES if w in (self.wheels or ())) or "none"
+        cases = ", ".join(str(c) for c in sorted(self.cases or ())) or "none"
+        return (f"braked {wheels}; peak brake torque {self.peak_brake_nm:.0f} Nm; "
+                f"Table 2 cases {cases}")
 
 
 class GenericYsc:
@@ -87,6 +128,7 @@ class GenericYsc:
         self.controller = YawStabilityController(cfg.ysc, gains)
         self._track_rear_m = cfg.ysc.vehicle.track_rear_m
         self._last_t_s: float | None = None
+        self._episode: _Episode | None = None
         self.last: YscStep | None = None
 
     @property
@@ -124,7 +166,9 @@ class GenericYsc:
                 or not isinstance(dynamics, EspDynamics)
                 or not isinstance(steering, EspSteering)):
             self.controller.reset()
-            self.last = YscStep(INACTIVE_BRAKE_REQUEST, None, None, inputs_valid=False)
+            events = self._end(t_s, "inputs lost")
+            self.last = YscStep(INACTIVE_BRAKE_REQUEST, None, None, inputs_valid=False,
+                                events=events)
             return self.last
         dt_s = min(max(t_s - last_t, 0.0), DT_MAX_S)
         yaw_rate = dynamics.yaw_rate_dps / DEG_PER_RAD
@@ -141,5 +185,29 @@ class GenericYsc:
         request = (BrakeRequest(active=True, fl_nm=fl, fr_nm=fr, rl_nm=rl, rr_nm=rr)
                    if out.active and (fl or fr or rl or rr) else INACTIVE_BRAKE_REQUEST)
         self.last = YscStep(request, out.torque_limit_nm if out.active else None, out,
-                            inputs_valid=True)
+                            inputs_valid=True, events=self._track(t_s, out))
         return self.last
+
+    def _track(self, t_s: float, out: YscOutput) -> tuple[CoreEvent, ...]:
+        """Start, extend or end the intervention episode at ``t_s`` (s)."""
+        if not out.active:
+            return self._end(t_s, "")
+        started: tuple[CoreEvent, ...] = ()
+        if self._episode is None:
+            self._episode = _Episode(t_s)
+            started = (CoreEvent(EventKind.INTERVENTION_STARTED, t_s, YSC_EVENT_NAME, detail=(
+                f"r_nom {out.r_nom_radps:.3f} rad/s, beta estimate "
+                f"{out.beta_est_rad:.3f} rad, M {out.yaw_moment_nm:.0f} Nm")),)
+        self._episode.record(out)
+        return started
+
+    def _end(self, t_s: float, why: str) -> tuple[CoreEvent, ...]:
+        episode = self._episode
+        if episode is None:
+            return ()
+        self._episode = None
+        detail = episode.summary() + (f"; ended: {why}" if why else "")
+        return (CoreEvent(EventKind.INTERVENTION_ENDED, t_s, YSC_EVENT_NAME,
+                          peak_nm=episode.peak_moment_nm,
+                          duration_s=round(t_s - episode.start_s, 9),  # no float rest
+                          detail=detail),)

@@ -73,7 +73,8 @@ def event_json(vehicle_id: str, sample: EventSample) -> bytes:
         vehicle_id=vehicle_id, seq=sample.seq, time_s=item.time_s,
         wall_time_s=sample.wall_time_s, event=name, name=item.name,
         peak_reduction_nm=round(item.peak_nm, 3) if ended and item.name == "asr" else None,
-        peak_increase_nm=round(item.peak_nm, 3) if ended and item.name != "asr" else None,
+        peak_increase_nm=round(item.peak_nm, 3) if ended and item.name == "msr" else None,
+        peak_yaw_moment_nm=round(item.peak_nm, 3) if ended and item.name == "ysc" else None,
         duration_s=round(item.duration_s, 4) if ended else None, detail=item.detail,
         folded=sample.folded,
     ).model_dump_json().encode()

@@ -111,12 +111,15 @@ class EventPayload(_Payload):
     wall_time_s: float = Field(description="wall-clock time it was queued (Unix s)")
     event: str = Field(description="the event's stable name, as in the service log "
                                    "(intervention.start, fault.raised, monitor.trip, ...)")
-    name: str = Field(description="which one: asr/msr, the fault's row id, the new state, "
-                                  "the trip reason")
+    name: str = Field(description="which one: asr/msr/ysc (the generic yaw controller), the "
+                                  "fault's row id, the new state, the trip reason")
     peak_reduction_nm: float | None = Field(
         description="intervention.end of ASR: largest torque reduction (Nm); else null")
     peak_increase_nm: float | None = Field(
         description="intervention.end of MSR: largest torque increase (Nm); else null")
+    peak_yaw_moment_nm: float | None = Field(
+        description="intervention.end of the generic yaw controller (ysc): largest "
+        "corrective yaw moment |M| (Nm); else null")
     duration_s: float | None = Field(
         description="intervention.end: how long it lasted (s); else null")
     detail: str = Field(description="free text the core added (may be empty)")
