@@ -29,6 +29,7 @@ import can
 
 from gateway.core.events import CoreEvent, EventKind
 from gateway.core.gateway_core import CoreOutput
+from gateway.core.ysc.generic import YscStep
 from gateway.replay.run import Inputs, ReplayStats
 from gateway.wire.codec import Codec
 
@@ -79,6 +80,18 @@ COLUMNS: Final[tuple[Column, ...]] = (
     Column("gateway_faults", "-",
            "fault bits of GW_Diagnostics as one integer, bit 0 = Fault_EspRequestLost, in "
            "the DBC's order"),
+    # The generic yaw controller (ysc.mode = "generic"); empty in the default mode.
+    Column("ysc_inputs_valid", "-",
+           "generic YSC: 1 = every ESP sensor stream valid (else the controller is reset)"),
+    Column("ysc_active", "-", "generic YSC: 1 = it intervenes"),
+    Column("ysc_yaw_moment_nm", "Nm",
+           "generic YSC: corrective yaw moment M of eq. (25), counter-clockwise positive"),
+    Column("ysc_side_slip_estimate_rad", "rad", "generic YSC: Kalman estimate of the side slip"),
+    Column("ysc_torque_ceiling_nm", "Nm",
+           "generic YSC: motor torque ceiling handed to the core (empty: none)"),
+    *(Column(f"brake_request_{w.lower()}_nm", "Nm",
+             f"generic YSC: GW_BrakeRequest BrakeTorque_{w} (0 while inactive)")
+      for w in ("FL", "FR", "RL", "RR")),
 )
 COLUMN_NAMES: Final[tuple[str, ...]] = tuple(c.name for c in COLUMNS)
 
@@ -114,6 +127,25 @@ def cycle_row(now_s: float, index: int, inputs: Inputs, out: CoreOutput) -> tupl
         fb.actual_torque_pct, fb.driver_demand_pct,
         lim.max_torque_avail_pct, lim.min_torque_avail_pct, lim.reference_torque_nm,
         int(out.gateway_state), out.faults.as_bits(),
+        *_ysc_cells(inputs.ysc),
+    )
+
+
+_NO_YSC: Final[tuple[Cell, ...]] = (None,) * 9
+
+
+def _ysc_cells(step: YscStep | None) -> tuple[Cell, ...]:
+    """Return the generic YSC's columns of one cycle; empty cells without the controller."""
+    if step is None:
+        return _NO_YSC
+    out, req = step.output, step.brake_request
+    return (
+        int(step.inputs_valid),
+        None if out is None else int(out.active),
+        None if out is None else out.yaw_moment_nm,
+        None if out is None else out.beta_est_rad,
+        step.torque_ceiling_nm,
+        req.fl_nm, req.fr_nm, req.rl_nm, req.rr_nm,
     )
 
 

@@ -34,6 +34,7 @@ import can
 
 from gateway.core.events import CoreEvent
 from gateway.core.gateway_core import CoreOutput
+from gateway.core.ysc.generic import YscStep
 from gateway.node import GatewayNode, run_on_grid
 from gateway.wire.codec import Codec
 from gateway.wire.decode_result import Decoded
@@ -91,6 +92,8 @@ class Inputs:
     asr: AsrRequest | None = None
     vcu: VcuDemand | None = None
     inverter: InverterStatus | None = None
+    # The generic yaw controller's step of this cycle (ysc.mode = "generic"; else None).
+    ysc: YscStep | None = None
 
 
 @dataclass
@@ -434,6 +437,8 @@ def replay(node: GatewayNode, messages: Iterable[can.Message], sink: ReplaySink,
         stats.encode_failures += len(step.encode_failures)
         if msg is None:
             if step.output is not None:
+                if node.ysc is not None:
+                    inputs.ysc = node.ysc.last
                 sink.on_cycle(step.now_s, event.cycle or 0, inputs, step.output)
             stats.cycles += 1
         elif (msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame

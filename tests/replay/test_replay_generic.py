@@ -8,6 +8,7 @@ report the yaw controller's intervention.
 
 from __future__ import annotations
 
+import csv
 import json
 import shutil
 from pathlib import Path
@@ -40,6 +41,12 @@ def test_generic_mode_replays_bit_for_bit_and_reports_the_yaw_intervention(
     assert len(ysc) == 1
     assert ysc[0]["duration_s"] > 0.5
     assert ysc[0]["peak_nm"] > 1000.0
+    with (out / "replay.csv").open(encoding="utf-8", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert all(r["ysc_inputs_valid"] == "1" for r in rows[-100:])
+    braking = [r for r in rows if r["ysc_active"] == "1"
+               and max(float(r[f"brake_request_{w}_nm"]) for w in ("fl", "fr", "rl", "rr")) > 0]
+    assert len(braking) > 50  # cycles, of about 260 with the controller active
 
 
 def test_a_table_for_other_parameters_is_refused_before_the_replay(
@@ -58,3 +65,13 @@ def test_a_table_for_other_parameters_is_refused_before_the_replay(
     err = capsys.readouterr().err
     assert "ysc.gain_table_file" in err
     assert "does not match" in err
+
+
+def test_the_yaw_controller_columns_are_empty_in_the_default_mode(tmp_path: Path) -> None:
+    out = tmp_path / "replay"
+    assert main(["replay", str(REPO / "tests" / "data" / "launch-low-mu.log"), "--quiet",
+                 "--no-plot", "--out", str(out)]) == 0
+    with (out / "replay.csv").open(encoding="utf-8", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows
+    assert all(r["ysc_active"] == r["brake_request_fl_nm"] == "" for r in rows)
