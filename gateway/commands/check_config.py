@@ -14,6 +14,7 @@ from pathlib import Path
 from gateway.commands.ysc_table import load_ysc_gains
 from gateway.config import ConfigError, GatewayConfig, load_config
 from gateway.config.reference import reference_markdown
+from gateway.core.ysc.gains import GainTable
 from gateway.service.telemetry.credentials import CredentialsError, read_credentials
 
 EXIT_CONFIG_ERROR = 2
@@ -39,8 +40,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.set_defaults(func=run)
 
 
-def summary(cfg: GatewayConfig) -> str:
-    """Describe a valid configuration in a few lines."""
+def summary(cfg: GatewayConfig, ysc_gains: GainTable | None = None) -> str:
+    """Describe a valid configuration in a few lines; ``ysc_gains``: its loaded gain table."""
     m = cfg.speed_torque_map
     a = cfg.adaptation
     mo = cfg.motor
@@ -63,10 +64,22 @@ def summary(cfg: GatewayConfig) -> str:
          f"slow-path tau {a.slow_path_time_constant_s:g} s, "
          f"recovery {a.recovery_rate_nm_per_s:g} Nm/s"),
         f"  monitor:    {cfg.monitor.tolerance_nm:g} Nm for {cfg.monitor.debounce_s * 1e3:g} ms",
+        f"  ysc:        {_ysc_summary(cfg, ysc_gains)}",
         f"  mqtt:       {_mqtt_summary(cfg)}",
         f"  logging:    {cfg.logging.level}, format {cfg.logging.format}",
     ]
     return "\n".join(lines)
+
+
+def _ysc_summary(cfg: GatewayConfig, gains: GainTable | None) -> str:
+    if cfg.ysc.mode != "generic":
+        return "esp (the production ESP's own yaw control; no GW_BrakeRequest)"
+    text = f"generic, gain table {cfg.ysc.gain_table_file}"
+    if gains is not None:
+        speeds = gains.speeds_mps
+        text += (f" ({len(speeds)} rows, {speeds[0]:g}..{speeds[-1]:g} m/s, "
+                 f"hash {gains.params_hash[:12]}, matches)")
+    return text + f", road friction {cfg.ysc.road_friction:g}"
 
 
 def _mqtt_summary(cfg: GatewayConfig) -> str:
@@ -124,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_CONFIG_ERROR
     try:
         cfg = load_config(path)
-        load_ysc_gains(cfg, path)
+        ysc_gains = load_ysc_gains(cfg, path)
     except ConfigError as exc:
         print(exc.render(), file=sys.stderr)
         return EXIT_CONFIG_ERROR
@@ -133,5 +146,5 @@ def run(args: argparse.Namespace) -> int:
         print(ConfigError(path, problems).render(), file=sys.stderr)
         return EXIT_CONFIG_ERROR
     print(f"{path}: OK")
-    print(summary(cfg))
+    print(summary(cfg, ysc_gains))
     return 0

@@ -44,6 +44,22 @@ def test_example_file_is_ok() -> None:
     assert done.stdout.splitlines()[0] == f"{EXAMPLE}: OK"
     assert "udp_loopback channel 239.74.163.2 port 43113" in done.stdout
     assert "11 rows, 0..12000 rpm" in done.stdout
+    assert "ysc:        esp" in done.stdout
+
+
+def test_a_generic_mode_file_is_checked_with_its_gain_table(tmp_path: Path) -> None:
+    """Generic yaw control: the table is read, its hash checked and summarised."""
+    shutil.copy(EXAMPLE.with_name("ysc-gains.json"), tmp_path / "gains.json")
+    config = tmp_path / "gateway.toml"
+    config.write_text('[ysc]\nmode = "generic"\ngain_table_file = "gains.json"\n',
+                      encoding="utf-8")
+    done = _run(str(config))
+    assert done.returncode == 0, done.stderr
+    assert "generic, gain table gains.json (17 rows, 5..45 m/s, hash " in done.stdout
+    (tmp_path / "gains.json").unlink()
+    missing = _run(str(config))
+    assert missing.returncode == 2
+    assert "ysc.gain_table_file = 'gains.json': cannot read" in missing.stderr
 
 
 @pytest.mark.parametrize(("text", "expected"), [
