@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import aiomqtt
-from rich.console import Console, Group
+from rich.console import Console, ConsoleRenderable, Group
 from rich.live import Live
 from rich.panel import Panel
 from rich.table import Table
@@ -149,13 +149,21 @@ def render_vehicle(model: MonitorModel, vehicle_id: str, now_s: float) -> Group:
         value = s.get(key)
         torques.add_row(label, _bar(value, scale, style), f"{_num(value)} Nm")
     faults = ", ".join(s.get("faults") or []) or "none"
-    state_panel = Panel(Group(torques, Text(
+    lines: list[ConsoleRenderable] = [torques, Text(
         f"ASR ack {s.get('asr_ack', '?')}  MSR ack {s.get('msr_ack', '?')}  faults: {faults}"
-        f"  rx errors {s.get('rx_error_count', '?')}")), title="Torques")
+        f"  rx errors {s.get('rx_error_count', '?')}")]
+    if s.get("ysc_active") is not None:  # the gateway runs the generic yaw controller
+        brakes = s.get("brake_request_nm") or []
+        lines.append(Text.assemble(
+            "yaw control ", ("ACTIVE" if s.get("ysc_active") else "standby",
+                             "bold red" if s.get("ysc_active") else "green"),
+            f"  M {_num(s.get('ysc_yaw_moment_nm'))} Nm  brake request FL/FR/RL/RR "
+            + " / ".join(_num(b) for b in brakes) + " Nm"))
+    state_panel = Panel(Group(*lines), title="Torques")
     events = Table("time s", "event", "name", "peak Nm", "duration s", expand=False)
     for e in reversed(v.events):
-        peak = e.get("peak_reduction_nm") if e.get("peak_reduction_nm") is not None else e.get(
-            "peak_increase_nm")
+        peak = next((e[k] for k in ("peak_reduction_nm", "peak_increase_nm",
+                                    "peak_yaw_moment_nm") if e.get(k) is not None), None)
         events.add_row(_num(e.get("time_s"), ".2f"), str(e.get("event")), str(e.get("name")),
                        _num(peak), _num(e.get("duration_s"), ".3f"))
     h = v.health or {}

@@ -350,8 +350,10 @@ class Bridge:
         self._log_core_events(out, now_s)
         self._send(step)
         feed = self._telemetry
+        ysc = self.node.ysc
         if feed is not None and feed.on_cycle(out, now_s, wake_s, self._wall_clock(),
-                                              self.node.last_request):
+                                              self.node.last_request,
+                                              ysc=ysc.last if ysc is not None else None):
             feed.health(self._health_counters(sched), now_s, self._wall_clock())
         if step.final:
             self._stopped(out, now_s)

@@ -14,8 +14,10 @@ import pytest
 from aiomqtt.exceptions import MqttCodeError, MqttConnectError
 from pydantic import ValidationError
 
-from gateway.config import GatewayConfig, MqttConfig
+from gateway.config import GatewayConfig, MqttConfig, YscConfig
 from gateway.core.events import CoreEvent, EventKind
+from gateway.core.ysc.generic import GenericYsc
+from gateway.core.ysc.lqr_design import design_gain_table
 from gateway.node import GatewayNode
 from gateway.service.telemetry import encode
 from gateway.service.telemetry.credentials import (
@@ -342,3 +344,23 @@ def test_mqtt_defaults_are_a_safe_lab_setup() -> None:
     assert 1.0 <= q.state_rate_hz <= 50.0
     assert q.reconnect_initial_s <= q.reconnect_max_s
     assert math.isfinite(q.connect_timeout_s)
+
+
+def test_state_carries_the_generic_yaw_controller_in_that_mode_only() -> None:
+    """ysc_active, the yaw moment and the brake request torques; null in the default mode."""
+    validator = _validator()
+    out = _output()
+    plain = json.loads(encode.state_json("car-7", StateSample(1, 1.0, 1.7e9, out)))  # type: ignore[arg-type]
+    validator.validate(plain)
+    assert plain["ysc_active"] is None
+    assert plain["brake_request_nm"] is None
+    ysc_cfg = YscConfig(mode="generic", gain_table_file="gains.json")
+    ysc = GenericYsc(GatewayConfig(ysc=ysc_cfg), design_gain_table(ysc_cfg), {
+        "ESP_WheelSpeeds": 0.01, "ESP_Dynamics": 0.01, "ESP_Steering": 0.01})
+    lost = ysc.step(1.0, 100.0)  # nothing received: the service is withdrawn
+    sample = StateSample(2, 1.0, 1.7e9, out, ysc=lost)  # type: ignore[arg-type]
+    state = json.loads(encode.state_json("car-7", sample))
+    validator.validate(state)
+    assert state["ysc_active"] is False
+    assert state["ysc_yaw_moment_nm"] is None
+    assert state["brake_request_nm"] == [0.0, 0.0, 0.0, 0.0]

@@ -46,6 +46,7 @@ def state_json(vehicle_id: str, sample: StateSample) -> bytes:
     actual = None if fb.actual_torque_pct is None else fb.actual_torque_pct * ref / 100.0
     faults = [f.name for f in dataclasses.fields(out.faults) if getattr(out.faults, f.name)]
     req = sample.request
+    ysc = sample.ysc
     return StatePayload(
         vehicle_id=vehicle_id, seq=sample.seq, time_s=sample.time_s,
         wall_time_s=sample.wall_time_s, gateway_state=out.gateway_state.name,  # type: ignore[arg-type]
@@ -61,6 +62,12 @@ def state_json(vehicle_id: str, sample: StateSample) -> bytes:
         torque_reduct_slow_pct=None if req is None else req.torque_reduct_slow_pct,
         msr_torque_pct=None if req is None else req.msr_torque_pct,
         faults=faults, rx_error_count=diag.rx_error_count,
+        ysc_active=None if ysc is None else ysc.output is not None and ysc.output.active,
+        ysc_yaw_moment_nm=(None if ysc is None or ysc.output is None
+                           else round(ysc.output.yaw_moment_nm, 1)),
+        brake_request_nm=None if ysc is None else [
+            ysc.brake_request.fl_nm, ysc.brake_request.fr_nm, ysc.brake_request.rl_nm,
+            ysc.brake_request.rr_nm],
     ).model_dump_json().encode()
 
 

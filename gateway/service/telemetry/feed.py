@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from gateway.config import MqttConfig
 from gateway.core import CoreOutput
 from gateway.core.events import CoreEvent
+from gateway.core.ysc.generic import YscStep
 from gateway.service.telemetry.queueing import DropOldestQueue
 from gateway.wire.frames import AsrRequest
 
@@ -73,6 +74,7 @@ class StateSample:
     wall_time_s: float
     output: CoreOutput
     request: AsrRequest | None = None  # None: no valid ESP request received yet
+    ysc: YscStep | None = None  # the generic yaw controller's cycle; None: not in that mode
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,11 +169,12 @@ class TelemetryFeed:
             self._frames[arbitration_id] += 1
 
     def on_cycle(self, out: CoreOutput, now_s: float, wake_s: float, wall_s: float,
-                 request: AsrRequest | None = None) -> bool:
+                 request: AsrRequest | None = None, *, ysc: YscStep | None = None) -> bool:
         """Record the cycle that woke at ``wake_s`` and produced ``out`` at ``now_s`` (s).
 
         ``wall_s`` is the wall-clock time (Unix s); ``request`` the ESP's latest valid
-        request (None before the first). Queues a state sample when one is due;
+        request (None before the first); ``ysc`` the generic yaw controller's cycle
+        (None in the default mode). Queues a state sample when one is due;
         returns True when a health sample is due (the bridge then calls :meth:`health`).
         """
         if self._start_s is None:
@@ -186,7 +189,7 @@ class TelemetryFeed:
         self._last_wake_s = wake_s
         if self._state.due(now_s):
             self._state_seq += 1
-            self._offer(StateSample(self._state_seq - 1, now_s, wall_s, out, request))
+            self._offer(StateSample(self._state_seq - 1, now_s, wall_s, out, request, ysc))
         # The health pacer's first due call is the start itself: health covers a
         # whole interval, so the first sample is one interval later.
         return self._health.due(now_s) and now_s > self._start_s

@@ -101,6 +101,15 @@ class StatePayload(_Payload):
     faults: list[str] = Field(description="fault bits of GW_Diagnostics that are set")
     rx_error_count: int = Field(description="received frames rejected since start "
                                             "(codec and plausibility)")
+    ysc_active: bool | None = Field(
+        description="ysc.mode = generic: the yaw controller intervenes; null in the "
+        "default mode")
+    ysc_yaw_moment_nm: float | None = Field(
+        description="generic mode: corrective yaw moment M of (25) (Nm, counter-clockwise "
+        "positive); null in the default mode or while a sensor stream is lost")
+    brake_request_nm: list[float] | None = Field(
+        description="generic mode: the torques of the last GW_BrakeRequest, FL, FR, RL, RR "
+        "(Nm, 0 while inactive); null in the default mode")
 
 
 class EventPayload(_Payload):
