@@ -15,7 +15,6 @@ from gateway.node import GatewayNode
 from gateway.wire.codec import Codec, Transmitter
 from gateway.wire.decode_result import Decoded, DecodeResult
 from gateway.wire.frames import (
-    AsrRequest,
     BrakeRequest,
     DriveDirection,
     EspDynamics,
@@ -28,6 +27,7 @@ from gateway.wire.frames import (
     VcuDemand,
     WheelSpeeds,
 )
+from tests.core.rig import NO_REQUEST
 
 CODEC = Codec()
 YSC = YscConfig(mode="generic", gain_table_file="ysc-gains.json")
@@ -36,9 +36,6 @@ GAINS = design_gain_table(YSC)
 PERIOD_S = 0.01
 BRAKE_ID = CODEC.frame_id(BrakeRequest)
 CMD_ID = CODEC.frame_id(InverterCommand)
-NO_REQUEST = AsrRequest(asr_request=False, msr_request=False, esp_intervention_active=False,
-                        torque_reduction_fast_pct=100.0, torque_reduct_slow_pct=100.0,
-                        msr_torque_pct=0.0)
 SPEED_KPH = 80.0
 DEMAND_NM = 120.0
 

@@ -43,6 +43,13 @@ class BrakeGains:
         b = params.brakes
         return cls(b.gain_front_nm_per_bar, b.gain_rear_nm_per_bar, b.max_pressure_bar)
 
+    def pressures_bar(self, torques_nm: tuple[float, float, float, float]) -> Quad:
+        """Pressure per wheel (bar) for brake torques FL, FR, RL, RR (Nm at the wheel)."""
+        fl, fr, rl, rr = torques_nm
+        top = self.max_pressure_bar
+        return Quad(min(fl / self.front_nm_per_bar, top), min(fr / self.front_nm_per_bar, top),
+                    min(rl / self.rear_nm_per_bar, top), min(rr / self.rear_nm_per_bar, top))
+
 
 class BrakeRequestExecutor:
     """The latest valid ``GW_BrakeRequest`` and the pressures it asks for."""
@@ -63,13 +70,8 @@ class BrakeRequestExecutor:
         req = self._request
         if req is None or not req.active or now_s - self._received_s > TIMEOUT_S:
             return ZERO_QUAD
-        g = self._gains
-        top = g.max_pressure_bar
         self.executed_cycles += 1
-        return Quad(min(req.fl_nm / g.front_nm_per_bar, top),
-                    min(req.fr_nm / g.front_nm_per_bar, top),
-                    min(req.rl_nm / g.rear_nm_per_bar, top),
-                    min(req.rr_nm / g.rear_nm_per_bar, top))
+        return self._gains.pressures_bar((req.fl_nm, req.fr_nm, req.rl_nm, req.rr_nm))
 
     def reset(self) -> None:
         """Forget the request (ignition)."""

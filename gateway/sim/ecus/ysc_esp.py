@@ -15,7 +15,6 @@ from gateway.core.ysc.controller import YawStabilityController, YscMeasurements,
 from gateway.core.ysc.gains import GainTable
 from gateway.core.ysc.generic import reference_speed_mps
 from gateway.sim.ecus.esp_brake_request import BrakeGains
-from gateway.sim.ecus.wheels import Quad
 from gateway.sim.ecus.yaw_hook import YawInputs, YawIntervention
 
 
@@ -44,15 +43,11 @@ class EspYawControl:
         self.last = out
         if not out.active:
             return YawIntervention()
-        b = self._brakes
-        fl, fr, rl, rr = out.brake_torque_nm
-        top = b.max_pressure_bar
         limit = out.torque_limit_nm
         driver = inputs.driver_torque_nm
         if limit is not None and driver is not None and limit >= driver:
             limit = None  # no reduction: no ASR request (its bit would claim one)
         return YawIntervention(
-            brake_bar=Quad(min(fl / b.front_nm_per_bar, top), min(fr / b.front_nm_per_bar, top),
-                           min(rl / b.rear_nm_per_bar, top), min(rr / b.rear_nm_per_bar, top)),
+            brake_bar=self._brakes.pressures_bar(out.brake_torque_nm),
             torque_limit_nm=limit,
         )
