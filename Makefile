@@ -51,8 +51,9 @@ test-rt: $(STAMP)
 	$(BIN)/pytest -m "rt and not vcan"
 	$(MAKE) --no-print-directory test-vcan-rt
 
-# The real-time SocketCAN checks alone (closed loop, parity, live against offline), in a
-# UML guest where needed: they pass on a quiet machine (55 s in a guest), not under load.
+# The real-time SocketCAN check alone (the closed loop with the real-time vehicle
+# process), in a UML guest where needed: its criteria need a machine that runs a 1 kHz
+# loop and the service on time, which a UML guest (one CPU) does not (docs/vcan.md).
 test-vcan-rt: $(STAMP)
 	$(BIN)/python -m lab.uml --native-fallback --timeout-s $(VCAN_TIMEOUT_S) -- \
 		$(CURDIR)/$(BIN)/pytest -m "vcan and rt" -p no:cacheprovider -rs $(PYTEST_ARGS) \

@@ -33,11 +33,12 @@ from lab.service_procs import (
 from lab.vehicle_peer import Inject, PeerControls, VehiclePeer
 from tests.integration.vcan.support import VCAN0, peer_bus
 
-# Also marked rt: the partners run on a 10 ms grid, and a udp_loopback partner in a UML
-# guest of a loaded machine misses it often enough that the gateway rightly reports it
-# lost, and no phase settles. make test-vcan leaves it out; run it on a quiet machine
-# with ``make test-vcan-rt``.
-pytestmark = [pytest.mark.vcan, pytest.mark.rt, pytest.mark.slow]
+# The partners run on a 10 ms grid, and in a UML guest (one CPU for the service, the
+# partners and the guest kernel) they miss it now and then: the gateway rightly reports
+# them lost or invalid for a moment. That is the gateway's judgement at each frame's
+# arrival, not this test's subject, so a phase counts as settled when its answer holds
+# (see _settle), within a liveness bound.
+pytestmark = [pytest.mark.vcan, pytest.mark.slow]
 
 LIVENESS_S = 15.0  # a loaded machine or a UML guest; the service needs a few cycles
 HOLD_S = 1.0  # each phase runs this long past the first sign of its answer
@@ -119,14 +120,23 @@ def _answer(peer: VehiclePeer, since_s: float) -> Answer | None:
 
 
 def _settle(peer: VehiclePeer, phase: Phase) -> Answer | None:
-    """Wait (liveness bound) until the answer has settled as the phase expects; return it."""
+    """Wait (liveness bound) until the answer has settled as the phase expects; return it.
+
+    Settled means: the phase's answer is there, and is there again ``HOLD_S`` later, when
+    the rest of the answer has caught up. A partner that the machine stalled in between
+    is rightly reported lost or invalid for a moment (the gateway judges every frame at
+    its arrival); the wait then goes on, as an engineer at the bench would wait for the
+    state to settle again. Only a phase that never settles within the bound fails.
+    """
     deadline = time.monotonic() + LIVENESS_S
     while time.monotonic() < deadline:
         time.sleep(POLL_S)
         got = _answer(peer, time.monotonic() - RECENT_S)
         if got is not None and phase.settled(got):
-            time.sleep(HOLD_S)  # it holds, and the rest of the answer has caught up
-            return _answer(peer, time.monotonic() - RECENT_S)
+            time.sleep(HOLD_S)
+            held = _answer(peer, time.monotonic() - RECENT_S)
+            if held is not None and phase.settled(held):
+                return held
     return None
 
 

@@ -217,10 +217,9 @@ def test_cycle_times_hold_over_the_playback(
     assert len(commands) >= len(feedback)  # every cycle, and on the event path besides
 
 
-# Also a real-time check (marker rt): on a loaded machine canplayer itself is late often
-# enough for the arrival-rate supervision to differ from the offline replay now and then.
-# make test-vcan leaves it out; make test-vcan-rt runs it on a quiet machine.
-@pytest.mark.rt
+# The offline replay's input is the bus as candump recorded it, so a late canplayer is in
+# both. What the machine's stalls still make differ (a partner timed out offline while the
+# stalled service skipped those cycles) is left out and bounded (see the docstring).
 def test_the_command_sequence_matches_an_offline_replay(
         played: tuple[list[can.Message], Path, Path]) -> None:
     """What the service sent live is what an offline replay of the same input sends.
