@@ -56,7 +56,7 @@ from gateway.core.supervision import SUPERVISED
 from gateway.core.ysc.gains import GainTable
 from gateway.core.ysc.generic import INACTIVE_BRAKE_REQUEST, YSC_INPUT_FRAMES, GenericYsc
 from gateway.wire.codec import FRAME_TABLE, Codec, EncodeError, Receiver, Transmitter
-from gateway.wire.decode_result import DecodeError, DecodeErrorKind
+from gateway.wire.decode_result import Decoded, DecodeError, DecodeErrorKind
 from gateway.wire.frames import AsrRequest, Frame, GatewayDiagnostics, InverterCommand
 
 # The gateway's node name in the DBC (BU_): the receivers of a message say whether it
@@ -192,6 +192,9 @@ class NodeStep(NamedTuple):
     none. ``rejected``: the codec's reason for rejecting the received frame.
     ``encode_failures``: frames that were not sent. ``now_s``: the time the node judged
     the call at (s). ``final``: the graceful stop has sent its final frames.
+    ``received``: the received frame as the codec accepted it (None for a cycle, a
+    frame not accepted and a rejected one), so a shell that shows the inputs need
+    not decode the frame again.
     """
 
     frames: tuple[can.Message, ...]
@@ -200,6 +203,7 @@ class NodeStep(NamedTuple):
     encode_failures: tuple[EncodeFailure, ...]
     now_s: float
     final: bool = False
+    received: Decoded[Frame] | None = None
 
 
 @dataclass
@@ -304,30 +308,35 @@ class GatewayNode:
         counters.rx_frames += 1
         result = self._rx.receive(msg)
         rejected = None
+        received = None
         if isinstance(result, DecodeError):
             rejected = result
             counters.rx_errors += 1
             counters.rx_rejected[result.kind] = counters.rx_rejected.get(result.kind, 0) + 1
-        elif type(result.frame) is AsrRequest:
-            self.last_request = result.frame
+        else:
+            received = result
+            if type(result.frame) is AsrRequest:
+                self.last_request = result.frame
         if self.ysc is not None and self.ysc.record(result, now_s):
-            return NodeStep((), None, rejected, (), now_s)  # read at the next cycle
+            # read at the next cycle
+            return NodeStep((), None, rejected, (), now_s, received=received)
         out = self.core.on_frame(result, now_s)
         if out is None or self._stop_started_s is not None:
             # While stopping, the cycle's shutdown ramp is authoritative.
-            return NodeStep((), out, rejected, (), now_s)
+            return NodeStep((), out, rejected, (), now_s, received=received)
         self.last_output = out
         if out.inverter_command == self._last_sent_command:
-            return NodeStep((), out, rejected, (), now_s)
+            return NodeStep((), out, rejected, (), now_s, received=received)
         limit = self._event_limits.get(result.message_name or "")
         if limit is not None and not limit.take(now_s):
             counters.event_sends_limited += 1
-            return NodeStep((), out, rejected, (), now_s)
+            return NodeStep((), out, rejected, (), now_s, received=received)
         counters.event_sends += 1
         frames: list[can.Message] = []
         failures: list[EncodeFailure] = []
         self._emit_command(out.inverter_command, frames, failures)
-        return NodeStep(tuple(frames), out, rejected, tuple(failures), now_s)
+        return NodeStep(tuple(frames), out, rejected, tuple(failures), now_s,
+                        received=received)
 
     def cycle(self, now_s: float, index: int, shell: ShellStatus = NO_SHELL) -> NodeStep:
         """Run cycle ``index`` of the grid at ``now_s`` (s); return its frames.

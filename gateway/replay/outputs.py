@@ -109,18 +109,15 @@ def cycle_row(now_s: float, index: int, inputs: Inputs, out: CoreOutput) -> tupl
     """Return the ``replay.csv`` row of one cycle, in the order of :data:`COLUMNS`."""
     asr, vcu, inv = inputs.asr, inputs.vcu, inputs.inverter
     cmd, fb, lim = out.inverter_command, out.torque_feedback, out.torque_limits
+    # One test per partner, not one per cell: this runs for every cycle of the log.
     return (
         now_s, index,
-        None if asr is None else int(asr.asr_request),
-        None if asr is None else int(asr.msr_request),
-        None if asr is None else asr.torque_reduction_fast_pct,
-        None if asr is None else asr.torque_reduct_slow_pct,
-        None if asr is None else asr.msr_torque_pct,
-        None if vcu is None else vcu.driver_torque_demand_nm,
-        None if vcu is None else vcu.accelerator_pedal_pct,
-        None if inv is None else int(inv.state),
-        None if inv is None else inv.motor_speed_rpm,
-        None if inv is None else inv.actual_torque_nm,
+        *(_NO_ASR if asr is None else (
+            int(asr.asr_request), int(asr.msr_request), asr.torque_reduction_fast_pct,
+            asr.torque_reduct_slow_pct, asr.msr_torque_pct)),
+        *(_NO_VCU if vcu is None else (vcu.driver_torque_demand_nm, vcu.accelerator_pedal_pct)),
+        *(_NO_INVERTER if inv is None else (
+            int(inv.state), inv.motor_speed_rpm, inv.actual_torque_nm)),
         int(cmd.mode), int(cmd.enable), cmd.torque_command_nm, cmd.iq_command_a,
         cmd.id_command_a, cmd.motoring_torque_limit_nm, cmd.regen_torque_limit_nm,
         int(fb.asr_ack), int(fb.msr_ack), int(fb.intervention_state),
@@ -131,6 +128,10 @@ def cycle_row(now_s: float, index: int, inputs: Inputs, out: CoreOutput) -> tupl
     )
 
 
+# The cells of a partner no valid frame has come from yet: empty.
+_NO_ASR: Final[tuple[Cell, ...]] = (None,) * 5
+_NO_VCU: Final[tuple[Cell, ...]] = (None,) * 2
+_NO_INVERTER: Final[tuple[Cell, ...]] = (None,) * 3
 _NO_YSC: Final[tuple[Cell, ...]] = (None,) * 9
 
 
@@ -198,7 +199,7 @@ class ReplayWriter:
 
     def on_cycle(self, now_s: float, index: int, inputs: Inputs, out: CoreOutput) -> None:
         """Write the cycle's row."""
-        self._csv.writerow(["" if v is None else v for v in cycle_row(now_s, index, inputs, out)])
+        self._csv.writerow(cycle_row(now_s, index, inputs, out))  # csv writes None as empty
         self._last_cycle_s = now_s
 
     def on_event(self, event: CoreEvent) -> None:

@@ -20,12 +20,13 @@ the log (python-can's CSV and SQLite formats do not record one).
 
 from __future__ import annotations
 
+import functools
 import gzip
 import importlib.util
 import io
 import math
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Final, Protocol
@@ -35,10 +36,10 @@ import can
 from gateway.core.events import CoreEvent
 from gateway.core.gateway_core import CoreOutput
 from gateway.core.ysc.generic import YscStep
-from gateway.node import GatewayNode, run_on_grid
+from gateway.node import GatewayNode, NodeStep, run_on_grid
 from gateway.wire.codec import Codec
 from gateway.wire.decode_result import Decoded
-from gateway.wire.frames import AsrRequest, InverterStatus, VcuDemand
+from gateway.wire.frames import AsrRequest, Frame, InverterStatus, VcuDemand
 
 # Format name -> python-can reader; the names are the suffixes without the dot.
 READERS: Final[dict[str, Callable[..., Any]]] = {
@@ -170,6 +171,10 @@ class LogMessages(Iterator[can.Message]):
     def __next__(self) -> can.Message:
         return next(self._it)
 
+    def __iter__(self) -> Iterator[can.Message]:
+        # The generator itself: a for loop over the log then skips __next__ per frame.
+        return self._it
+
     def fraction(self) -> float | None:
         """Share of the file read so far (0..1), None when the reader does not tell."""
         if self._position is None or self._size <= 0:
@@ -191,6 +196,9 @@ class LogMessages(Iterator[can.Message]):
                            f"(after {self.records} good records): {what}")
 
     def _messages(self) -> Iterator[can.Message]:
+        max_gap_s = self._max_gap_s
+        last_s = self._last_s
+        isfinite = math.isfinite
         with self._reader:
             it = iter(self._reader)
             while True:
@@ -206,7 +214,15 @@ class LogMessages(Iterator[can.Message]):
                     raise
                 except Exception as exc:  # noqa: BLE001 - a corrupt record raises whatever its parser hits
                     raise self._fail(_reason(exc)) from None
-                self._check_time(msg)
+                # What _check_time checks, inline for the usual record: this loop runs for
+                # every record of the log.
+                at_s = float(msg.timestamp)
+                if last_s is not None and isfinite(at_s) and at_s - last_s <= max_gap_s:
+                    if at_s > last_s:
+                        last_s = self._last_s = at_s
+                else:
+                    self._check_time(msg)  # the first record, and those it may refuse
+                    last_s = self._last_s
                 self.records += 1
                 yield msg
             if self._lines is not None and self._lines.cut is not None:
@@ -269,25 +285,30 @@ class _Lines:
         self.number = 0  # of the line handed out last
         self.cut: str | None = None
 
-    def __iter__(self) -> _Lines:
-        return self
+    def __iter__(self) -> Iterator[str]:
+        # A generator: the readers' for loops then resume it instead of calling __next__
+        # per line. Both read the same file and count the same lines.
+        return self._lines()
 
     def __next__(self) -> str:
-        data = self._raw.readline()
-        if not data:
-            raise StopIteration
-        self.number += 1
-        if not data.endswith(b"\n"):
-            self.cut = f"line {self.number} is cut off ({len(data)} bytes without its newline)"
-            raise StopIteration
-        try:
-            text = data.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            msg = (f"{self._path}: line {self.number} is not text (byte {exc.start} of the "
-                   f"line: {exc.reason}); a binary log named as "
-                   f"{FORMAT_LABELS[self._format]}? Give --format")
-            raise ReplayError(msg) from None
-        return text[:-2] + "\n" if text.endswith("\r\n") else text
+        return next(self._lines())
+
+    def _lines(self) -> Iterator[str]:
+        readline = self._raw.readline
+        while data := readline():
+            self.number += 1
+            if not data.endswith(b"\n"):
+                self.cut = (f"line {self.number} is cut off ({len(data)} bytes without its "
+                            "newline)")
+                return
+            try:
+                text = data.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                msg = (f"{self._path}: line {self.number} is not text (byte {exc.start} of "
+                       f"the line: {exc.reason}); a binary log named as "
+                       f"{FORMAT_LABELS[self._format]}? Give --format")
+                raise ReplayError(msg) from None
+            yield text[:-2] + "\n" if text.endswith("\r\n") else text
 
     def close(self) -> None:
         """Close the file."""
@@ -395,72 +416,120 @@ def replay(node: GatewayNode, messages: Iterable[can.Message], sink: ReplaySink,
            tap: Callable[[can.Message], None] | None = None) -> ReplayStats:
     """Feed ``messages`` (timestamps in s) to ``node`` on its grid; report to ``sink``.
 
-    ``channel`` selects one bus (see the module notes). ``codec`` decodes the accepted
-    frames once more, statelessly, for the inputs of each cycle's row (default: the
-    project's DBC). ``start_s`` (s) places the grid (default: the first frame's time; it
+    ``channel`` selects one bus (see the module notes). The inputs of each cycle's row
+    are the frames the node accepted, as its codec decoded them
+    (:attr:`~gateway.node.NodeStep.received`); ``codec`` decodes an accepted frame
+    statelessly only for a node that does not hand it back (default: the project's
+    DBC). ``start_s`` (s) places the grid (default: the first frame's time; it
     should not be later than that). ``tap`` sees every frame the channel selection kept,
     in log order, before the node does (``--compare`` takes the recorded gateway frames
     from it). Returns the counts; a frame stamped before its predecessor is judged at the
     newest time the node has seen (the node's rule) and counted. When ``messages`` is a
     :class:`LogMessages` that ended early, :attr:`ReplayStats.truncated` says where.
     """
-    codec = codec if codec is not None else Codec()
     accepted = node.accepted_ids
     stats = ReplayStats()
     inputs = Inputs()
-
-    def timed() -> Iterator[tuple[float, can.Message]]:
-        for msg in messages:
-            stats.frames_read += 1
-            if msg.channel is not None:
-                stats.channels[str(msg.channel)] += 1
-            if channel is not None and msg.channel is not None and str(msg.channel) != channel:
-                stats.other_channel += 1
-                continue
-            at_s = float(msg.timestamp)
-            if stats.first_s is None:
-                stats.first_s = at_s
-            elif stats.last_s is not None and at_s < stats.last_s:
-                stats.backwards += 1
-            stats.last_s = at_s if stats.last_s is None else max(stats.last_s, at_s)
-            if tap is not None:
-                tap(msg)
-            yield at_s, msg
-
-    for event in run_on_grid(node, timed(), start_s=start_s):
-        step, msg = event.step, event.msg
+    on_sent, on_event, on_cycle = sink.on_sent, sink.on_event, sink.on_cycle
+    not_accepted, rejected = stats.not_accepted, stats.rejected
+    frames = _timed(messages, stats, channel, tap)
+    n_accepted = encode_failures = cycles = 0
+    # Once per frame and once per cycle: the counts stay in locals until the end.
+    for msg, index, step in run_on_grid(node, frames, start_s=start_s):
+        now_s = step.now_s
         for sent in step.frames:
-            sink.on_sent(step.now_s, sent)
-        if step.output is not None:
-            for core_event in step.output.events:
-                sink.on_event(core_event)
-        stats.encode_failures += len(step.encode_failures)
+            on_sent(now_s, sent)
+        output = step.output
+        if output is not None:
+            for core_event in output.events:
+                on_event(core_event)
+        encode_failures += len(step.encode_failures)
         if msg is None:
-            if step.output is not None:
+            if output is not None:
                 if node.ysc is not None:
                     inputs.ysc = node.ysc.last
-                sink.on_cycle(step.now_s, event.cycle or 0, inputs, step.output)
-            stats.cycles += 1
+                on_cycle(now_s, index or 0, inputs, output)
+            cycles += 1
         elif (msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame
               or msg.arbitration_id not in accepted):
-            stats.not_accepted[msg.arbitration_id] += 1
+            not_accepted[msg.arbitration_id] += 1
         else:
-            stats.accepted += 1
-            if step.rejected is not None:
-                stats.rejected[(step.rejected.message_name or f"0x{msg.arbitration_id:03X}",
-                                step.rejected.kind.name)] += 1
-            else:
-                _remember(codec, msg, inputs)
+            n_accepted += 1
+            _take_accepted(step, msg, codec, inputs, rejected)
+    frames.close()  # puts its counts into stats, had the grid stopped before the end
+    stats.accepted = n_accepted
+    stats.encode_failures = encode_failures
+    stats.cycles = cycles
     if isinstance(messages, LogMessages):
         stats.truncated = messages.truncated
     return stats
 
 
-def _remember(codec: Codec, msg: can.Message, inputs: Inputs) -> None:
-    decoded = codec.decode(msg)
-    if not isinstance(decoded, Decoded):
+def _timed(messages: Iterable[can.Message], stats: ReplayStats, channel: str | None,
+           tap: Callable[[can.Message], None] | None,
+           ) -> Generator[tuple[float, can.Message], None, None]:
+    """Yield the messages the channel selection keeps with their times (s), counting them.
+
+    The counts go into ``stats`` when the messages end or the generator is closed.
+    """
+    channels = stats.channels
+    frames_read = other_channel = backwards = 0
+    first_s: float | None = None
+    last_s = 0.0  # the newest time so far, once first_s is set
+    try:
+        for msg in messages:
+            frames_read += 1
+            ch = msg.channel
+            if ch is not None:
+                name = str(ch)
+                channels[name] += 1
+                if channel is not None and name != channel:
+                    other_channel += 1
+                    continue
+            at_s = float(msg.timestamp)
+            if first_s is None:
+                first_s = last_s = at_s
+            else:
+                if at_s < last_s:
+                    backwards += 1
+                last_s = max(last_s, at_s)
+            if tap is not None:
+                tap(msg)
+            yield at_s, msg
+    finally:
+        stats.frames_read = frames_read
+        stats.other_channel = other_channel
+        stats.backwards = backwards
+        stats.first_s = first_s
+        stats.last_s = None if first_s is None else last_s
+
+
+def _take_accepted(step: NodeStep, msg: can.Message, codec: Codec | None, inputs: Inputs,
+                   rejected: Counter[tuple[str, str]]) -> None:
+    """Count the codec's rejection of an accepted frame, or keep the frame as an input."""
+    reason = step.rejected
+    if reason is not None:
+        rejected[(reason.message_name or f"0x{msg.arbitration_id:03X}", reason.kind.name)] += 1
         return
-    frame = decoded.frame
+    received = step.received if step.received is not None else _decode_again(codec, msg)
+    if received is not None:
+        _remember(received.frame, inputs)
+
+
+def _decode_again(codec: Codec | None, msg: can.Message) -> Decoded[Frame] | None:
+    """Decode an accepted frame statelessly, for a node whose step does not carry it."""
+    decoded = (codec if codec is not None else _default_codec()).decode(msg)
+    return decoded if isinstance(decoded, Decoded) else None
+
+
+@functools.cache
+def _default_codec() -> Codec:
+    # Stateless, so one for every replay; built on first use, as it reads the DBC.
+    return Codec()
+
+
+def _remember(frame: object, inputs: Inputs) -> None:
+    """Keep ``frame`` as the latest valid one of its partner, if it is a row's input."""
     if isinstance(frame, AsrRequest):
         inputs.asr = frame
     elif isinstance(frame, VcuDemand):

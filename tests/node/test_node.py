@@ -142,15 +142,23 @@ def test_frames_the_gateway_does_not_receive_are_ignored_and_counted() -> None:
 
 
 def test_rejected_frames_are_returned_and_counted_by_kind() -> None:
-    """A broken CRC and a repeated counter: the reason comes back as data, per kind."""
+    """A broken CRC and a repeated counter: the reason comes back as data, per kind.
+
+    An accepted frame comes back as the codec decoded it; a rejected one does not.
+    """
     node = GatewayNode(CFG, CODEC)
     tx = Transmitter(CODEC)
     good = tx.encode(NO_REQUEST)
     broken = can.Message(arbitration_id=good.arbitration_id,
                          data=bytes([good.data[0] ^ 0xFF, *good.data[1:]]),
                          is_extended_id=False)
-    assert node.on_message(good, 0.001).rejected is None
-    crc = node.on_message(broken, 0.002).rejected
+    accepted = node.on_message(good, 0.001)
+    assert accepted.rejected is None
+    assert accepted.received is not None  # handed back, so a shell need not decode again
+    assert accepted.received.frame == NO_REQUEST
+    crc_step = node.on_message(broken, 0.002)
+    assert crc_step.received is None
+    crc = crc_step.rejected
     repeated = node.on_message(can.Message(arbitration_id=good.arbitration_id,
                                            data=good.data, is_extended_id=False),
                                0.003).rejected
