@@ -251,6 +251,7 @@ class GatewayNode:
                 raise ValueError(msg)
             ysc_gains.check_matches(cfg.ysc, cfg.ysc.gain_table_file or "the gain table")
             self.ysc = GenericYsc(cfg, ysc_gains, cycle_times_s)
+        self._codec = codec
         self._rx = Receiver(codec)
         self._tx = Transmitter(codec)
         #: The cycle of the cyclic frames (GW_InverterCommand's DBC cycle time), s.
@@ -325,7 +326,12 @@ class GatewayNode:
             # While stopping, the cycle's shutdown ramp is authoritative.
             return NodeStep((), out, rejected, (), now_s, received=received)
         self.last_output = out
-        if out.inverter_command == self._last_sent_command:
+        last_sent = self._last_sent_command
+        if last_sent is not None and (out.inverter_command == last_sent
+                                      or self._codec.same_on_wire(out.inverter_command,
+                                                                  last_sent)):
+            # Nothing new for the inverter. Compared as sent, not as computed: float noise
+            # of the receive times (a log's rounded stamps) must not decide an event send.
             return NodeStep((), out, rejected, (), now_s, received=received)
         limit = self._event_limits.get(result.message_name or "")
         if limit is not None and not limit.take(now_s):

@@ -68,6 +68,7 @@ codec's.
 
 from __future__ import annotations
 
+import math
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -651,6 +652,27 @@ class Codec:
     def is_protected(self, frame_type: type[Frame]) -> bool:
         """Tell whether the message carries an E2E profile 2 CRC and counter."""
         return self._spec(frame_type).data_ids is not None
+
+    def same_on_wire(self, a: Frame, b: Frame) -> bool:
+        """Whether ``a`` and ``b`` carry the same signal values (counter and CRC aside).
+
+        Values that differ by less than their signal's resolution encode alike: a ramp
+        computed at 0.07500000000000001 s instead of 0.075 s tells the receiver nothing
+        new. A value that is not finite never matches a different one.
+        """
+        if type(a) is not type(b):
+            return False
+        for _, _, field, group, is_float, _, _, to_raw in self._spec(type(a)).encode_plan:
+            va = getattr(getattr(a, group) if group is not None else a, field)
+            vb = getattr(getattr(b, group) if group is not None else b, field)
+            if va == vb:
+                continue
+            if not is_float or va is None or vb is None:
+                return False
+            fa, fb = float(va), float(vb)
+            if not (math.isfinite(fa) and math.isfinite(fb)) or to_raw(fa) != to_raw(fb):
+                return False
+        return True
 
     def encode(self, frame: Frame, counter: int = 0) -> can.Message:  # noqa: PLR0912 - one inline pass per signal: runs for every frame sent
         """Encode ``frame`` with alive counter ``counter`` (0..15) into a standard-id frame.

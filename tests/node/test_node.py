@@ -338,6 +338,41 @@ def test_event_sends_are_limited_to_the_senders_dbc_rate() -> None:
     assert node.counters.event_sends_limited == 1000 - sends
 
 
+class _TorqueFromList:
+    """The real core; the n-th decoded ASR frame commands ``torques_nm[n]``."""
+
+    def __init__(self, core: GatewayCore, torques_nm: list[float]) -> None:
+        self._core = core
+        self._torques = iter(torques_nm)
+
+    def on_frame(self, result: DecodeResult, now_s: float) -> CoreOutput | None:
+        out = self._core.on_frame(result, now_s)
+        if not (isinstance(result, Decoded) and result.message_name == "ASR"):
+            return out
+        base = out if out is not None else self._core.tick(now_s)
+        cmd = dataclasses.replace(base.inverter_command, torque_command_nm=next(self._torques))
+        return dataclasses.replace(base, inverter_command=cmd)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._core, name)
+
+
+def test_an_event_send_needs_a_change_on_the_wire_not_float_noise() -> None:
+    """A command within a fraction of an LSB of the last one sent is not sent again.
+
+    A replayed log's rounded receive times give the core's ramps float noise of 1e-15;
+    whether an event frame goes out must not depend on it (TorqueCommand: 0.25 Nm LSB).
+    """
+    node = GatewayNode(CFG, CODEC)
+    node.core = _TorqueFromList(  # type: ignore[assignment]
+        node.core, [10.0, 10.0 + 1e-12, 9.999999999999995, 10.25, 10.25 - 1e-9])
+    tx = Transmitter(CODEC)
+    # 20 ms apart: the rate limit has credit for every one of them.
+    sent = [len(node.on_message(tx.encode(NO_REQUEST), k * 0.020).frames) for k in range(5)]
+    assert sent == [1, 0, 0, 1, 0]
+    assert node.counters.event_sends == 2
+
+
 def test_a_command_the_bus_refused_goes_out_again_on_the_next_change() -> None:
     """send_failed on an event command: it does not count as sent."""
     node = GatewayNode(CFG, CODEC)

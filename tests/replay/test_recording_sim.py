@@ -111,6 +111,21 @@ def test_replay_of_the_bus_log_sends_what_the_simulation_sent(tmp_path: Path,
     assert max(rows["asr_request"]) == 1.0, "the run holds an ASR intervention"
 
 
+@pytest.mark.parametrize("scenario", ["msr-low-mu", "launch-split-mu", "dlc"])
+def test_every_scenarios_bus_log_replays_frame_for_frame(tmp_path: Path, scenario: str) -> None:
+    """The simulation's time and the log's rounded stamps differ by float noise (1e-17 s).
+
+    The replay must send the same frames anyway: no event send may hinge on a difference
+    below a signal's resolution.
+    """
+    path = tmp_path / f"{scenario}.log"
+    with BusLog(path) as bus_log:
+        run_offline(SCENARIOS[scenario], ScenarioOptions(), bus_log=bus_log, duration_s=1.0)
+    messages, sink = replayed(path)
+    recorded_tx = [(m.arbitration_id, bytes(m.data)) for m in messages if not m.is_rx]
+    assert recorded_tx == [(m.arbitration_id, bytes(m.data)) for _, m in sink.sent]
+
+
 def test_the_bus_log_holds_every_frame_of_the_loop(tmp_path: Path) -> None:
     path = tmp_path / "launch.log"
     record(path)

@@ -162,6 +162,24 @@ def test_encode_gives_standard_id_classic_frame() -> None:
     assert CODEC.message_name(AsrRequest) == "ASR"
 
 
+def test_same_on_wire_ignores_differences_below_a_signals_resolution() -> None:
+    """Float noise below the LSB is the same frame; one LSB, an enum or NaN is not."""
+    cmd = InverterCommand(mode=InverterMode.TORQUE, enable=True, torque_command_nm=10.0,
+                          iq_command_a=15.384615384615383, id_command_a=0.0,
+                          motoring_torque_limit_nm=235.47951807228915,
+                          regen_torque_limit_nm=116.6255078836556)
+    noisy = dataclasses.replace(cmd, torque_command_nm=9.999999999999995,
+                                iq_command_a=15.384615384615376)
+    assert cmd != noisy
+    assert CODEC.same_on_wire(cmd, noisy)
+    assert CODEC.encode(cmd).data == CODEC.encode(noisy).data  # what the method stands for
+    one_lsb = dataclasses.replace(cmd, torque_command_nm=10.25)  # TorqueCommand: 0.25 Nm
+    assert not CODEC.same_on_wire(cmd, one_lsb)
+    assert not CODEC.same_on_wire(cmd, dataclasses.replace(cmd, mode=InverterMode.STANDBY))
+    assert not CODEC.same_on_wire(cmd, dataclasses.replace(cmd, torque_command_nm=math.nan))
+    assert not CODEC.same_on_wire(cmd, ASR)
+
+
 def test_wrong_dlc_is_rejected() -> None:
     """A frame one byte short is a DLC error naming the frame."""
     msg = can.Message(arbitration_id=ASR_ID, is_extended_id=False, data=asr_at(0).data[:7])
