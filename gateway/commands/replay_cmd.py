@@ -56,6 +56,7 @@ from gateway.replay.progress import LogProgress
 from gateway.replay.run import READERS, LogMessages, ReplayError, open_log, replay
 from gateway.transport.bus import BusOpenError, open_bus
 from gateway.wire.codec import Codec
+from gateway.wire.frames import BrakeRequest
 
 EXIT_OK: Final = 0
 EXIT_DIVERGED: Final = 1
@@ -240,7 +241,8 @@ def _replay_one(args: argparse.Namespace, log: Path, out_dir: Path, *, cfg: Gate
     if args.compare:
         code = _compare_report(log, result, recorded_iv, writer, out_dir, cfg_name=(
             str(args.config) if args.config is not None else "built-in defaults"),
-            quiet=quiet)
+            quiet=quiet, brake_frame=(None if cfg.ysc.mode == "generic"
+                                      else codec.message_name(BrakeRequest)))
         if code == EXIT_USAGE:
             return code
     if not args.no_plot:
@@ -249,7 +251,9 @@ def _replay_one(args: argparse.Namespace, log: Path, out_dir: Path, *, cfg: Gate
 
 
 def _compare_report(log: Path, result: CompareResult, recorded_iv: list[RecordedIntervention],
-                    writer: ReplayWriter, out_dir: Path, *, cfg_name: str, quiet: bool) -> int:
+                    writer: ReplayWriter, out_dir: Path, *, cfg_name: str, quiet: bool,
+                    brake_frame: str | None = None) -> int:
+    """Print the comparison; ``brake_frame``: the brake request's name when not in generic mode."""
     csv_path = out_dir / "divergences.csv"
     if result.recorded == 0:
         _err(f"{log}: --compare: the log holds no gateway frames (sender GW in the DBC) "
@@ -276,6 +280,11 @@ def _compare_report(log: Path, result: CompareResult, recorded_iv: list[Recorded
     _err(f"{log}: {result.divergences} divergences beyond tolerance; first: "
          f"{result.first.describe()}")
     _err(f"{log}: divergences per signal: {per}; all in {csv_path}")
+    if brake_frame is not None and result.per_signal.get(f"{brake_frame} (missing)"):
+        # The usual cause: a drive recorded in generic mode, replayed with the defaults.
+        _err(f"{log}: the log holds {brake_frame} frames, which the gateway sends only with "
+             f'ysc.mode = "generic" ({cfg_name} has another mode): replay with the '
+             "configuration it was recorded with, and its gain table")
     return EXIT_DIVERGED
 
 

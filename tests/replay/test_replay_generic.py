@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def test_generic_mode_replays_bit_for_bit_and_reports_the_yaw_intervention(
-        tmp_path: Path) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     shutil.copy(REPO / "deploy" / "ysc-gains.json", tmp_path / "ysc-gains.json")
     config = tmp_path / "generic.toml"
     config.write_text('[ysc]\nmode = "generic"\ngain_table_file = "ysc-gains.json"\n',
@@ -47,6 +47,15 @@ def test_generic_mode_replays_bit_for_bit_and_reports_the_yaw_intervention(
     braking = [r for r in rows if r["ysc_active"] == "1"
                and max(float(r[f"brake_request_{w}_nm"]) for w in ("fl", "fr", "rl", "rr")) > 0]
     assert len(braking) > 50  # cycles, of about 260 with the controller active
+
+    # The same log with the built-in defaults (no yaw control in the gateway): the
+    # brake requests are missing, and the report says which setting explains it.
+    capsys.readouterr()
+    assert main(["replay", str(log), "--compare", "--quiet", "--no-plot",
+                 "--out", str(tmp_path / "defaults")]) == 1
+    err = capsys.readouterr().err
+    assert "GW_BrakeRequest (missing)" in err
+    assert 'ysc.mode = "generic" (built-in defaults has another mode)' in err
 
 
 def test_a_table_for_other_parameters_is_refused_before_the_replay(
