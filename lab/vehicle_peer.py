@@ -16,6 +16,7 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import math
+import select
 import threading
 import time
 from dataclasses import dataclass, field
@@ -46,6 +47,11 @@ PERIOD_S = 0.010  # the DBC cycle time of every frame the peer sends
 TORQUE_CONSTANT_NM_PER_A = 0.65  # K_t of the default motor: the reported q-current
 INVERTER_FAULT_CODE = 7  # any non-zero code: the gateway only tells fault from no fault
 BAD_COUNTER_STEP = 5  # an alive counter that jumps: beyond any tolerated frame loss
+# Before a send, the receive thread gets this long to read the gateway frames the kernel
+# already holds, so the inverter reports the torque it was last commanded (a peer starved
+# of CPU would otherwise report an old command's torque); then the frames go out anyway.
+CATCH_UP_MAX_S = 0.050
+CATCH_UP_POLL_S = 0.0005
 
 
 class Inject(Enum):
@@ -161,6 +167,8 @@ class VehiclePeer:
         self._seen: list[Seen] = []
         self._seen_t: list[float] = []  # receive times of _seen, for bisection
         self._last_command: InverterCommand | None = None
+        self._fileno = _fileno(bus)
+        self._processing = False  # the receive thread holds a frame it has not yet applied
         self._threads = [
             threading.Thread(target=self._send_loop, name="peer-send", daemon=True),
             threading.Thread(target=self._recv_loop, name="peer-recv", daemon=True),
@@ -221,15 +229,22 @@ class VehiclePeer:
                 continue
             if msg is None:
                 continue
-            t_s = time.monotonic()
-            if msg.arbitration_id not in _GATEWAY_IDS:
-                continue
-            result = self._rx.receive(msg)
-            with self._lock:
-                self._seen.append(Seen(t_s, result))
-                self._seen_t.append(t_s)
-                if isinstance(result, Decoded) and isinstance(result.frame, InverterCommand):
-                    self._last_command = result.frame
+            self._processing = True
+            try:
+                self._apply(msg)
+            finally:
+                self._processing = False
+
+    def _apply(self, msg: can.Message) -> None:
+        t_s = time.monotonic()
+        if msg.arbitration_id not in _GATEWAY_IDS:
+            return
+        result = self._rx.receive(msg)
+        with self._lock:
+            self._seen.append(Seen(t_s, result))
+            self._seen_t.append(t_s)
+            if isinstance(result, Decoded) and isinstance(result.frame, InverterCommand):
+                self._last_command = result.frame
 
     def _send_loop(self) -> None:
         start = time.monotonic()
@@ -246,11 +261,21 @@ class VehiclePeer:
             # torque (the receive thread has not yet read the newer commands) and load the
             # gateway beyond the DBC rates.
             k = max(k, math.floor((woke - start) / PERIOD_S))
+            self._catch_up()
             with self._lock:
                 c = self.controls
                 cmd = self._last_command
             for frame in partner_frames(c, cmd):
                 self._send_one(frame, c)
+
+    def _catch_up(self) -> None:
+        """Wait (at most CATCH_UP_MAX_S) until the receive thread has applied what is queued."""
+        if self._fileno is None:
+            return
+        deadline = time.monotonic() + CATCH_UP_MAX_S
+        while ((self._processing or select.select([self._fileno], [], [], 0)[0])
+               and time.monotonic() < deadline):
+            time.sleep(CATCH_UP_POLL_S)
 
     def _send_one(self, frame: Frame, c: PeerControls) -> None:
         msg = self._encoder.encode(frame, c)
@@ -261,6 +286,15 @@ class VehiclePeer:
             self.sent += 1
         except can.CanError:
             pass
+
+
+def _fileno(bus: can.BusABC) -> int | None:
+    """The bus's receiving descriptor, None for a bus without one (python-can's virtual)."""
+    try:
+        fd = bus.fileno()
+    except NotImplementedError:
+        return None
+    return fd if isinstance(fd, int) and fd >= 0 else None
 
 
 _GATEWAY_IDS = frozenset(
