@@ -94,7 +94,7 @@ def replay_child(log: Path, out_dir: Path) -> dict[str, float]:
     start = time.perf_counter()
     node = GatewayNode(GatewayConfig(), codec)
     with ReplayWriter(out_dir) as writer:
-        stats = replay(node, open_log(log), writer, codec=codec)
+        stats = replay(node, open_log(log), writer)
     wall = time.perf_counter() - start
     return {"frames": stats.frames_read, "wall_s": wall, "peak_rss_mb": _peak_rss_mb()}
 

@@ -218,7 +218,7 @@ def _replay_one(args: argparse.Namespace, log: Path, out_dir: Path, *, cfg: Gate
         stream: Iterator[can.Message] = progress.track(messages, log.name, messages.fraction)
         with ReplayWriter(out_dir) as writer:
             if not args.compare:
-                stats = replay(node, stream, writer, channel=args.channel, codec=codec)
+                stats = replay(node, stream, writer, channel=args.channel)
             else:
                 with DivergenceWriter(out_dir / "divergences.csv") as div_writer:
                     stats, result, recorded_iv = replay_compared(

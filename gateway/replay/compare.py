@@ -589,7 +589,7 @@ def replay_compared(node: GatewayNode, messages: Iterable[can.Message], sink: Re
 
     stream, start_s = recorded_grid_start(iter(messages), codec, node.period_s, channel)
     stats = replay(node, stream, CompareSink(sink, comparer, settle_s), channel=channel,
-                   codec=codec, start_s=start_s, tap=tap)
+                   start_s=start_s, tap=tap)
     if stats.truncated is None:
         stats.truncated = getattr(messages, "truncated", None)
     return stats, comparer.finish(), recorded_iv.finish()

@@ -252,7 +252,7 @@ def _replay(task: FleetTask, start: float) -> FleetRow:
     divergences = None
     with ReplayWriter(out_dir) as writer:
         if not task.compare:
-            stats = replay(node, messages, writer, channel=task.channel, codec=codec)
+            stats = replay(node, messages, writer, channel=task.channel)
         else:
             with DivergenceWriter(out_dir / "divergences.csv") as div_writer:
                 stats, result, _ = replay_compared(

@@ -20,7 +20,6 @@ the log (python-can's CSV and SQLite formats do not record one).
 
 from __future__ import annotations
 
-import functools
 import gzip
 import importlib.util
 import io
@@ -37,9 +36,7 @@ from gateway.core.events import CoreEvent
 from gateway.core.gateway_core import CoreOutput
 from gateway.core.ysc.generic import YscStep
 from gateway.node import GatewayNode, NodeStep, run_on_grid
-from gateway.wire.codec import Codec
-from gateway.wire.decode_result import Decoded
-from gateway.wire.frames import AsrRequest, Frame, InverterStatus, VcuDemand
+from gateway.wire.frames import AsrRequest, InverterStatus, VcuDemand
 
 # Format name -> python-can reader; the names are the suffixes without the dot.
 READERS: Final[dict[str, Callable[..., Any]]] = {
@@ -284,14 +281,15 @@ class _Lines:
         self._format = name
         self.number = 0  # of the line handed out last
         self.cut: str | None = None
+        self._gen = self._lines()
 
     def __iter__(self) -> Iterator[str]:
-        # A generator: the readers' for loops then resume it instead of calling __next__
-        # per line. Both read the same file and count the same lines.
-        return self._lines()
+        # The generator itself: the readers' for loops then resume it instead of calling
+        # __next__ per line (python-can's CSV reader takes its header with next()).
+        return self._gen
 
     def __next__(self) -> str:
-        return next(self._lines())
+        return next(self._gen)
 
     def _lines(self) -> Iterator[str]:
         readline = self._raw.readline
@@ -411,21 +409,19 @@ def _reason(exc: BaseException) -> str:
 
 
 def replay(node: GatewayNode, messages: Iterable[can.Message], sink: ReplaySink, *,
-           channel: str | None = None, codec: Codec | None = None,
-           start_s: float | None = None,
+           channel: str | None = None, start_s: float | None = None,
            tap: Callable[[can.Message], None] | None = None) -> ReplayStats:
     """Feed ``messages`` (timestamps in s) to ``node`` on its grid; report to ``sink``.
 
-    ``channel`` selects one bus (see the module notes). The inputs of each cycle's row
-    are the frames the node accepted, as its codec decoded them
-    (:attr:`~gateway.node.NodeStep.received`); ``codec`` decodes an accepted frame
-    statelessly only for a node that does not hand it back (default: the project's
-    DBC). ``start_s`` (s) places the grid (default: the first frame's time; it
-    should not be later than that). ``tap`` sees every frame the channel selection kept,
-    in log order, before the node does (``--compare`` takes the recorded gateway frames
-    from it). Returns the counts; a frame stamped before its predecessor is judged at the
-    newest time the node has seen (the node's rule) and counted. When ``messages`` is a
-    :class:`LogMessages` that ended early, :attr:`ReplayStats.truncated` says where.
+    ``channel`` selects one bus (see the module notes). The inputs of each cycle's row are
+    the frames the node accepted, as its codec decoded them
+    (:attr:`~gateway.node.NodeStep.received`). ``start_s`` (s) places the grid (default: the
+    first frame's time; it should not be later than that). ``tap`` sees every frame the
+    channel selection kept, in log order, before the node does (``--compare`` takes the
+    recorded gateway frames from it). Returns the counts; a frame stamped before its
+    predecessor is judged at the newest time the node has seen (the node's rule) and
+    counted. When ``messages`` is a :class:`LogMessages` that ended early,
+    :attr:`ReplayStats.truncated` says where.
     """
     accepted = node.accepted_ids
     stats = ReplayStats()
@@ -455,7 +451,7 @@ def replay(node: GatewayNode, messages: Iterable[can.Message], sink: ReplaySink,
             not_accepted[msg.arbitration_id] += 1
         else:
             n_accepted += 1
-            _take_accepted(step, msg, codec, inputs, rejected)
+            _take_accepted(step, msg, inputs, rejected)
     frames.close()  # puts its counts into stats, had the grid stopped before the end
     stats.accepted = n_accepted
     stats.encode_failures = encode_failures
@@ -504,28 +500,14 @@ def _timed(messages: Iterable[can.Message], stats: ReplayStats, channel: str | N
         stats.last_s = None if first_s is None else last_s
 
 
-def _take_accepted(step: NodeStep, msg: can.Message, codec: Codec | None, inputs: Inputs,
+def _take_accepted(step: NodeStep, msg: can.Message, inputs: Inputs,
                    rejected: Counter[tuple[str, str]]) -> None:
     """Count the codec's rejection of an accepted frame, or keep the frame as an input."""
     reason = step.rejected
     if reason is not None:
         rejected[(reason.message_name or f"0x{msg.arbitration_id:03X}", reason.kind.name)] += 1
-        return
-    received = step.received if step.received is not None else _decode_again(codec, msg)
-    if received is not None:
-        _remember(received.frame, inputs)
-
-
-def _decode_again(codec: Codec | None, msg: can.Message) -> Decoded[Frame] | None:
-    """Decode an accepted frame statelessly, for a node whose step does not carry it."""
-    decoded = (codec if codec is not None else _default_codec()).decode(msg)
-    return decoded if isinstance(decoded, Decoded) else None
-
-
-@functools.cache
-def _default_codec() -> Codec:
-    # Stateless, so one for every replay; built on first use, as it reads the DBC.
-    return Codec()
+    elif step.received is not None:
+        _remember(step.received.frame, inputs)
 
 
 def _remember(frame: object, inputs: Inputs) -> None:

@@ -39,7 +39,7 @@ def test_sqlite_and_mf4_replay_like_the_frames_fed_directly(tmp_path: Path, fmt:
     # The other formats are in test_replay.py; MF4 stores times as float32 (0.1 us here).
     log = write_log(tmp_path / f"drive.{fmt}", scenario_frames())
     sink = SentFrames()
-    stats = replay(GatewayNode(GatewayConfig(), CODEC), open_log(log), sink, codec=CODEC)
+    stats = replay(GatewayNode(GatewayConfig(), CODEC), open_log(log), sink)
     sent, _ = direct_run()
     same_frames(sink.sent, sent)
     assert stats.not_accepted == {UNKNOWN_ID: 1}

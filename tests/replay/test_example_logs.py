@@ -52,7 +52,7 @@ class Kept:
 def replayed(path: Path) -> tuple[list[can.Message], Kept]:
     messages = list(open_log(path))
     sink = Kept()
-    replay(GatewayNode(GatewayConfig(), CODEC), iter(messages), sink, codec=CODEC)
+    replay(GatewayNode(GatewayConfig(), CODEC), iter(messages), sink)
     return messages, sink
 
 

@@ -248,7 +248,7 @@ def test_the_service_commands_what_the_offline_replay_commands(tmp_path: Path) -
     # The offline replay gets the same frames at the times they reached the bus, so a
     # player that ran late on a loaded machine delays both alike.
     offline = SentFrames()
-    replay(GatewayNode(GatewayConfig(), CODEC), inputs, offline, codec=CODEC)
+    replay(GatewayNode(GatewayConfig(), CODEC), inputs, offline)
     expected = _commands(offline.sent)
     live = _commands([(m.timestamp, m) for m in heard])
     span = (inputs[0].timestamp, inputs[-1].timestamp)
@@ -272,5 +272,5 @@ def test_the_service_commands_what_the_offline_replay_commands(tmp_path: Path) -
     # The bound tells calibrations apart: torque coming back 4x slower is far outside it.
     slow = GatewayConfig.model_validate({"adaptation": {"recovery_rate_nm_per_s": 100.0}})
     other = SentFrames()
-    replay(GatewayNode(slow, CODEC), inputs, other, codec=CODEC)
+    replay(GatewayNode(slow, CODEC), inputs, other)
     assert _shift_needed(live, _commands(other.sent), span) > EQUIVALENCE_CYCLES

@@ -61,7 +61,7 @@ def record(path: Path, *, asr: bool = True) -> RunResult:
 def replayed(path: Path) -> tuple[list[can.Message], Sent]:
     messages = list(open_log(path))
     sink = Sent()
-    replay(GatewayNode(GatewayConfig(), CODEC), iter(messages), sink, codec=CODEC)
+    replay(GatewayNode(GatewayConfig(), CODEC), iter(messages), sink)
     return messages, sink
 
 

@@ -170,7 +170,7 @@ class SentFrames:
 def replay_file(path: Path, out: Path, **kwargs: Any) -> tuple[ListSink, Any]:
     node = GatewayNode(GatewayConfig(), CODEC)
     with ListSink(out) as sink:
-        stats = replay(node, open_log(path), sink, codec=CODEC, **kwargs)
+        stats = replay(node, open_log(path), sink, **kwargs)
     return sink, stats
 
 
@@ -220,7 +220,7 @@ def test_a_frame_on_a_grid_point_counts_for_that_cycle() -> None:
     frames = scenario_frames((0.0, 0.004, 0.006, 0.008))
     sent, _ = direct_run(frames)
     sink = SentFrames()
-    replay(GatewayNode(GatewayConfig(), CODEC), frames, sink, codec=CODEC)
+    replay(GatewayNode(GatewayConfig(), CODEC), frames, sink)
     same_frames(sink.sent, sent)
 
 
